@@ -1,0 +1,28 @@
+"""Side-by-side median timing used by every benchmark script."""
+
+from __future__ import annotations
+
+import statistics
+import time
+from collections.abc import Callable
+
+
+def median_seconds(fn: Callable[[], object], repeats: int = 7, warmup: int = 2) -> float:
+    """Median wall time of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def report(name: str, ours: float, baseline: float, baseline_name: str, bar: str) -> None:
+    """Print one comparison line: our time, the baseline's, their ratio and the bar it must meet."""
+    print(
+        f"{name}: ours {ours * 1e3:.2f} ms | {baseline_name} {baseline * 1e3:.2f} ms | "
+        f"ratio {ours / baseline:.3f} (bar {bar})",
+        flush=True,
+    )

@@ -1,0 +1,95 @@
+"""Input validation and reduction helpers shared by the losses.
+
+Every public entry point validates its arguments here so that bad input fails
+early with a message naming the argument, the expected shape and what arrived.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor
+
+REDUCTIONS = ("mean", "sum", "none")
+
+
+def check_positive(name: str, value: float) -> float:
+    """Return ``value`` as a float, raising unless it is finite and > 0."""
+    value = float(value)
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a finite number > 0, got {value}")
+    return value
+
+
+def check_choice(name: str, value: str, choices: Sequence[str]) -> str:
+    """Return ``value`` unchanged, raising unless it is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name} must be one of {tuple(choices)}, got {value!r}")
+    return value
+
+
+def check_features(name: str, x: Tensor, shape: str, ndim: int) -> None:
+    """Raise unless ``x`` is a floating tensor of rank ``ndim`` with finite entries.
+
+    ``shape`` is the human-readable expected shape, e.g. ``"(N, D)"``.
+    """
+    if not isinstance(x, Tensor):
+        raise TypeError(f"{name} must be a torch.Tensor of shape {shape}, got {type(x).__name__}")
+    if x.dim() != ndim:
+        raise ValueError(f"{name} must be {shape}, got {tuple(x.shape)}")
+    if not x.is_floating_point():
+        raise TypeError(f"{name} must be a floating tensor, got {x.dtype}")
+    if not bool(torch.isfinite(x).all()):
+        raise ValueError(f"{name} contains NaN or inf")
+
+
+def check_mask(mask: Tensor | None, n: int, device: torch.device) -> Tensor:
+    """Return a ``(n,)`` bool validity mask (True = valid); ``None`` means all valid."""
+    if mask is None:
+        return torch.ones(n, dtype=torch.bool, device=device)
+    if not isinstance(mask, Tensor) or mask.dtype != torch.bool:
+        raise TypeError(f"mask must be a bool tensor of shape ({n},), got {_describe(mask)}")
+    if mask.shape != (n,):
+        raise ValueError(f"mask must be ({n},), got {tuple(mask.shape)}")
+    return mask
+
+
+def check_labels(name: str, labels: Tensor, n: int) -> None:
+    """Raise unless ``labels`` is a ``(n,)`` integer tensor."""
+    if not isinstance(labels, Tensor) or labels.is_floating_point() or labels.is_complex():
+        raise TypeError(
+            f"{name} must be an integer tensor of shape ({n},), got {_describe(labels)}"
+        )
+    if labels.dtype == torch.bool:
+        raise TypeError(f"{name} must be an integer tensor, got torch.bool")
+    if labels.shape != (n,):
+        raise ValueError(f"{name} must be ({n},), got {tuple(labels.shape)}")
+
+
+def compute_dtype(x: Tensor) -> torch.dtype:
+    """The dtype the losses compute in: float64 stays float64, everything else is float32."""
+    return torch.float64 if x.dtype == torch.float64 else torch.float32
+
+
+def reduce_loss(per_item: Tensor, valid: Tensor, reduction: str, anchor: Tensor) -> Tensor:
+    """Apply ``reduction`` to per-item losses of which only ``valid`` ones count.
+
+    ``per_item`` must already be zero where ``valid`` is False. With nothing
+    valid, "mean" and "sum" return ``anchor.sum() * 0``: a zero that stays
+    connected to the graph, so DDP with ``find_unused_parameters=False`` works.
+    """
+    if reduction == "none":
+        return per_item
+    num_valid = int(valid.sum())
+    if num_valid == 0:
+        return anchor.sum() * 0
+    total = per_item.sum()
+    return total if reduction == "sum" else total / num_valid
+
+
+def _describe(x: object) -> str:
+    if isinstance(x, Tensor):
+        return f"{x.dtype} tensor of shape {tuple(x.shape)}"
+    return type(x).__name__

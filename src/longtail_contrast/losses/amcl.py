@@ -1,0 +1,379 @@
+"""Adaptive Momentum Contrastive Learning (AMCL), SAIL §3.6 and Algorithm 1."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .._checks import (
+    REDUCTIONS,
+    check_choice,
+    check_features,
+    check_labels,
+    check_mask,
+    check_positive,
+    compute_dtype,
+    reduce_loss,
+)
+from ._mining import Workspace, hardest_similarities, selected_similarity
+
+__all__ = ["AMCLLoss", "NegativeQueue"]
+
+
+class NegativeQueue(nn.Module):
+    """A FIFO queue of keys (and their dataset indices) kept in persistent buffers.
+
+    Writes wrap around modulo ``size``; any batch size is accepted (a batch
+    larger than the queue keeps its last ``size`` rows). The pointer and the
+    fill count are buffers too, so ``state_dict()`` resumes the queue exactly.
+
+    Parameters
+    ----------
+    size : int
+        Capacity :math:`Q_{\\max}`.
+    dim : int
+        Key dimension ``D``.
+
+    Attributes
+    ----------
+    keys : Tensor
+        ``(size, D)`` storage; rows ``[0, len(self))`` are filled.
+    indices : Tensor
+        ``(size,)`` int64 dataset index of each key, ``-1`` when unknown.
+    ptr : Tensor
+        ``()`` int64 next write position.
+    count : Tensor
+        ``()`` int64 number of stored keys.
+    """
+
+    keys: Tensor
+    indices: Tensor
+    ptr: Tensor
+    count: Tensor
+
+    def __init__(self, size: int, dim: int) -> None:
+        super().__init__()
+        if int(size) < 1:
+            raise ValueError(f"size must be >= 1, got {size}")
+        if int(dim) < 1:
+            raise ValueError(f"dim must be >= 1, got {dim}")
+        self.size = int(size)
+        self.dim = int(dim)
+        self.register_buffer("keys", torch.zeros(self.size, self.dim))
+        self.register_buffer("indices", torch.full((self.size,), -1, dtype=torch.long))
+        self.register_buffer("ptr", torch.zeros((), dtype=torch.long))
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+
+    def __len__(self) -> int:
+        return int(self.count)
+
+    @torch.no_grad()
+    def enqueue(self, keys: Tensor, indices: Tensor | None = None) -> None:
+        """Append ``keys`` ``(B, D)`` and their ``indices`` ``(B,)`` (``None``: unknown, ``-1``)."""
+        if not isinstance(keys, Tensor) or keys.dim() != 2 or keys.shape[1] != self.dim:
+            shape = tuple(keys.shape) if isinstance(keys, Tensor) else type(keys).__name__
+            raise ValueError(f"keys must be (B, {self.dim}), got {shape}")
+        batch = keys.shape[0]
+        if indices is None:
+            indices = torch.full((batch,), -1, dtype=torch.long, device=self.indices.device)
+        else:
+            check_labels("indices", indices, batch)
+        if batch == 0:
+            return
+        skipped = max(batch - self.size, 0)
+        keys, indices = keys[skipped:], indices[skipped:]
+        start = (int(self.ptr) + skipped) % self.size
+        positions = torch.arange(start, start + keys.shape[0], device=self.keys.device) % self.size
+        self.keys.index_copy_(0, positions, keys.detach().to(self.keys))
+        self.indices.index_copy_(0, positions, indices.to(self.indices))
+        self.ptr.fill_((start + keys.shape[0]) % self.size)
+        self.count.fill_(min(int(self.count) + batch, self.size))
+
+    def contents(self) -> tuple[Tensor, Tensor]:
+        """The stored ``(keys (L, D), indices (L,))`` in FIFO order, oldest first."""
+        count, ptr = int(self.count), int(self.ptr)
+        if count < self.size:
+            return self.keys[:count], self.indices[:count]
+        order = torch.cat([torch.arange(ptr, self.size), torch.arange(0, ptr)]).to(self.keys.device)
+        return self.keys[order], self.indices[order]
+
+    @torch.no_grad()
+    def reset(self) -> None:
+        """Empty the queue."""
+        self.keys.zero_()
+        self.indices.fill_(-1)
+        self.ptr.zero_()
+        self.count.zero_()
+
+    def extra_repr(self) -> str:
+        return f"size={self.size}, dim={self.dim}"
+
+
+class AMCLLoss(nn.Module):
+    r"""Momentum contrast with similarity-weighted hard negatives from a queue.
+
+    For a query :math:`q` with positive key :math:`k^+` and its top-:math:`N_{neg}`
+    hardest queue negatives :math:`s_1^-, \dots, s_{N_{neg}}^-` (cosine
+    similarities),
+
+    .. math::
+
+        w_i = \frac{\exp(s_i^-/\tau_w)}{\sum_j \exp(s_j^-/\tau_w)}, \qquad
+        L_{amcl} = -\log \frac{\exp(s^+/\tau_a)}
+                          {\exp(s^+/\tau_a) + \sum_i w_i \exp(s_i^-/\tau_a)} .
+
+    The keys of the batch are enqueued after the loss is computed (training
+    mode only), as in Algorithm 1.
+
+    Parameters
+    ----------
+    dim : int
+        Embedding dimension ``D``.
+    queue_size : int
+        Queue capacity :math:`Q_{\max}`.
+    num_negatives : int
+        :math:`N_{neg}`, hard negatives per query (fewer while the queue holds fewer).
+    temperature : float
+        :math:`\tau_a`.
+    weight_temperature : float
+        :math:`\tau_w` of the negative weights.
+    weight_norm : {"sum", "mean"}
+        ``"sum"`` is the paper's softmax (weights sum to 1). ``"mean"`` multiplies
+        the weights by the number of selected negatives (HCL's convention), so
+        that :math:`\tau_w \to \infty` with every queue entry selected is MoCo's
+        InfoNCE.
+    detach_weights : bool
+        Treat :math:`w_i` as constants (importance weights). The value is the same.
+    exclude_same_index : bool
+        Never use a queue entry with the query's dataset index as a negative
+        (a stale key of the same sample). Needs ``indices`` in :meth:`forward`.
+    reduction : {"mean", "sum", "none"}
+        As in ``torch.nn`` losses; ``"none"`` returns ``(N,)``.
+
+    Notes
+    -----
+    Similarities are computed once without grad, the negatives are selected
+    exactly, and only the selected ones get a gradient (w.r.t. the query). The
+    negatives carry no gradient. When the queue is empty, the other keys of the
+    batch serve as negatives. Computation is in float32 (float64 inputs stay
+    float64), also under autocast.
+
+    Examples
+    --------
+    >>> loss_fn = AMCLLoss(dim=32, queue_size=1024, num_negatives=64)
+    >>> q = torch.randn(8, 32, requires_grad=True)
+    >>> k = torch.randn(8, 32)
+    >>> loss = loss_fn(q, k, indices=torch.arange(8))
+    >>> loss.backward()
+    >>> len(loss_fn.queue)
+    8
+    """
+
+    def __init__(
+        self,
+        dim: int,
+        queue_size: int = 4096,
+        num_negatives: int = 256,
+        temperature: float = 0.07,
+        weight_temperature: float = 0.1,
+        weight_norm: str = "sum",
+        detach_weights: bool = True,
+        exclude_same_index: bool = True,
+        reduction: str = "mean",
+    ) -> None:
+        super().__init__()
+        if int(num_negatives) < 1:
+            raise ValueError(f"num_negatives must be >= 1, got {num_negatives}")
+        if int(queue_size) < 1:
+            raise ValueError(f"queue_size must be >= 1, got {queue_size}")
+        self.dim = int(dim)
+        self.num_negatives = int(num_negatives)
+        self.temperature = check_positive("temperature", temperature)
+        self.weight_temperature = check_positive("weight_temperature", weight_temperature)
+        self.weight_norm = check_choice("weight_norm", weight_norm, ("sum", "mean"))
+        self.detach_weights = bool(detach_weights)
+        self.exclude_same_index = bool(exclude_same_index)
+        self.reduction = check_choice("reduction", reduction, REDUCTIONS)
+        self.queue = NegativeQueue(queue_size, self.dim)
+        self._workspace = Workspace()
+
+    def forward(
+        self,
+        query: Tensor,
+        key: Tensor,
+        *,
+        indices: Tensor | None = None,
+        mask: Tensor | None = None,
+        enqueue: bool = True,
+    ) -> Tensor:
+        """AMCL loss of ``query`` ``(N, D)`` against ``key`` ``(N, D)`` and the queue.
+
+        Parameters
+        ----------
+        query : Tensor
+            ``(N, D)`` embeddings of the online encoder.
+        key : Tensor
+            ``(N, D)`` embeddings of the positive view (momentum encoder).
+        indices : Tensor, optional
+            ``(N,)`` int64 dataset index of each sample (>= 0); stored with the
+            keys and used by ``exclude_same_index``.
+        mask : Tensor, optional
+            ``(N,)`` bool, True = valid. Invalid samples are neither anchors nor enqueued.
+        enqueue : bool
+            Enqueue the valid keys after the loss (only in training mode).
+
+        Returns
+        -------
+        Tensor
+            Scalar, or ``(N,)`` for ``reduction="none"`` (0 where invalid).
+        """
+        check_features("query", query, "(N, D)", 2)
+        check_features("key", key, "(N, D)", 2)
+        if key.shape != query.shape:
+            raise ValueError(f"key must match query {tuple(query.shape)}, got {tuple(key.shape)}")
+        if query.shape[1] != self.dim:
+            raise ValueError(f"query must be (N, {self.dim}), got {tuple(query.shape)}")
+        n = query.shape[0]
+        valid = check_mask(mask, n, query.device)
+        if indices is not None:
+            check_labels("indices", indices, n)
+            if bool((indices < 0).any()):
+                raise ValueError("indices must be >= 0 (dataset indices)")
+
+        with torch.autocast(device_type=query.device.type, enabled=False):
+            dtype = compute_dtype(query)
+            q = F.normalize(query.to(dtype), dim=1)
+            k = F.normalize(key.to(dtype), dim=1)
+            if mask is not None:
+                q, k = q[valid], k[valid]
+            valid_indices = indices[valid] if indices is not None else None
+            per_query = self._per_query_loss(q, k, valid_indices)
+            if mask is not None:
+                per_query = per_query.new_zeros(n).masked_scatter(valid, per_query)
+        per_query = per_query + query.sum() * 0  # connected even when nothing is valid
+        loss = reduce_loss(per_query, valid, self.reduction, query)
+
+        if enqueue and self.training:
+            self.queue.enqueue(k.detach(), valid_indices)
+        return loss
+
+    def _per_query_loss(self, q: Tensor, k: Tensor, indices: Tensor | None) -> Tensor:
+        if q.shape[0] == 0:
+            return q.new_zeros(0)
+        positive = (q * k).sum(dim=1)
+        if len(self.queue) > 0:
+            count = len(self.queue)
+            candidates = self.queue.keys[:count].to(q.dtype)
+            candidate_indices = self.queue.indices[:count]
+            excluded_rows, excluded_cols = self._same_index_pairs(indices, candidate_indices)
+        else:
+            candidates = k.detach()
+            candidate_indices = indices
+            excluded_rows, excluded_cols = self._same_index_pairs(indices, candidate_indices)
+            diagonal = torch.arange(q.shape[0], device=q.device)
+            excluded_rows = (
+                diagonal if excluded_rows is None else torch.cat([diagonal, excluded_rows])
+            )
+            excluded_cols = (
+                diagonal if excluded_cols is None else torch.cat([diagonal, excluded_cols])
+            )
+        num = min(self.num_negatives, candidates.shape[0])
+        values, positions = hardest_similarities(
+            q.detach(), candidates, num, excluded_rows, excluded_cols, self._workspace
+        )
+        selected = torch.isfinite(values)
+        positions = positions.masked_fill(~selected, 0)
+        negative = selected_similarity(q, candidates, values.masked_fill(~selected, 0), positions)
+        return amcl_loss(
+            positive,
+            negative,
+            selected,
+            self.temperature,
+            self.weight_temperature,
+            self.weight_norm,
+            self.detach_weights,
+        )
+
+    def _same_index_pairs(
+        self, indices: Tensor | None, candidate_indices: Tensor | None
+    ) -> tuple[Tensor | None, Tensor | None]:
+        """``(query row, candidate column)`` pairs that share a dataset index."""
+        if not self.exclude_same_index or indices is None or candidate_indices is None:
+            return None, None
+        order = candidate_indices.argsort()
+        sorted_indices = candidate_indices[order]
+        lower = torch.searchsorted(sorted_indices, indices, right=False)
+        upper = torch.searchsorted(sorted_indices, indices, right=True)
+        matches = upper - lower
+        total = int(matches.sum())
+        if total == 0:
+            return None, None
+        rows = torch.repeat_interleave(
+            torch.arange(indices.shape[0], device=indices.device), matches
+        )
+        first = torch.repeat_interleave(lower, matches)
+        offset = torch.arange(total, device=indices.device) - torch.repeat_interleave(
+            matches.cumsum(0) - matches, matches
+        )
+        return rows, order[first + offset]
+
+    def extra_repr(self) -> str:
+        return (
+            f"dim={self.dim}, num_negatives={self.num_negatives}, "
+            f"temperature={self.temperature}, weight_temperature={self.weight_temperature}, "
+            f"weight_norm={self.weight_norm!r}, detach_weights={self.detach_weights}, "
+            f"exclude_same_index={self.exclude_same_index}, reduction={self.reduction!r}"
+        )
+
+
+def amcl_loss(
+    positive: Tensor,
+    negative: Tensor,
+    selected: Tensor,
+    temperature: float,
+    weight_temperature: float,
+    weight_norm: str = "sum",
+    detach_weights: bool = True,
+) -> Tensor:
+    r"""The AMCL loss of each query from its positive and selected negative similarities.
+
+    .. math::
+
+        w_i = \frac{\exp(s_i^-/\tau_w)}{\sum_{j=1}^{N_{neg}} \exp(s_j^-/\tau_w)}, \qquad
+        L = -\log \frac{e^{s^+/\tau_a}}{e^{s^+/\tau_a} + \sum_i w_i e^{s_i^-/\tau_a}}
+          = \operatorname{LSE}\big(s^+/\tau_a,\; s_i^-/\tau_a + \log w_i\big) - s^+/\tau_a
+
+    Parameters
+    ----------
+    positive : Tensor
+        ``(N,)`` :math:`s^+`.
+    negative : Tensor
+        ``(N, K)`` :math:`s_i^-` of the selected negatives.
+    selected : Tensor
+        ``(N, K)`` bool, False for padding (rows with fewer than ``K`` negatives).
+    temperature, weight_temperature : float
+        :math:`\tau_a`, :math:`\tau_w`.
+    weight_norm : {"sum", "mean"}
+        ``"mean"`` multiplies :math:`w` by the number of selected negatives.
+    detach_weights : bool
+        Stop the gradient through :math:`w`.
+
+    Returns
+    -------
+    Tensor
+        ``(N,)`` losses; 0 for a query without negatives.
+    """
+    num_selected = selected.sum(dim=1, keepdim=True)
+    has_negatives = num_selected > 0
+    weight_logits = (negative.detach() if detach_weights else negative) / weight_temperature
+    # rows without negatives get finite dummy logits so log_softmax stays NaN-free
+    weight_logits = weight_logits.masked_fill(~selected & has_negatives, float("-inf"))
+    weight_logits = weight_logits.masked_fill(~has_negatives, 0.0)
+    log_weights = weight_logits.log_softmax(dim=1)
+    if weight_norm == "mean":
+        log_weights = log_weights + num_selected.clamp(min=1).to(negative.dtype).log()
+    log_weights = log_weights.masked_fill(~selected, float("-inf"))
+    positive_logit = positive / temperature
+    logits = torch.cat([positive_logit.unsqueeze(1), negative / temperature + log_weights], dim=1)
+    return torch.logsumexp(logits, dim=1) - positive_logit

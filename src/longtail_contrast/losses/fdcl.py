@@ -1,0 +1,249 @@
+"""Focused Decoupled Contrastive Learning (FDCL), SAIL §3.8 and Algorithm 2."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from .._checks import (
+    REDUCTIONS,
+    check_choice,
+    check_features,
+    check_labels,
+    check_mask,
+    check_positive,
+    compute_dtype,
+    reduce_loss,
+)
+
+__all__ = ["FDCLLoss"]
+
+WEIGHTINGS = ("logit", "log_prob")
+DENOMINATORS = ("decoupled", "full")
+
+
+class FDCLLoss(nn.Module):
+    r"""Supervised contrastive loss with class-aware and focusing weights on the positives.
+
+    Every one of the :math:`2N` views is an anchor :math:`q_i`. Its positives are
+    the other view :math:`q_i^+` and the set :math:`\mathcal{P}_i` of both views of
+    every other sample with the same (pseudo-)label; its negatives
+    :math:`\mathcal{N}_i` are the views with another label. With cosine
+    similarities :math:`s_{it} = \langle q_i, q_t \rangle`,
+
+    .. math::
+
+        w_r(q_t) = \begin{cases}
+            \alpha(|\mathcal{P}_i| + 1) & q_t = q_i^+ \\
+            (1 - \alpha)(|\mathcal{P}_i| + 1)/|\mathcal{P}_i| & q_t \in \mathcal{P}_i
+        \end{cases}, \qquad
+        w_t = w_r(q_t)\,(1 - s_{it})^{\eta},
+
+    .. math::
+
+        L_i = \frac{-1}{|\mathcal{P}_i| + 1} \sum_{q_t \in \{q_i^+\} \cup \mathcal{P}_i}
+            \log \frac{\exp(w_t\, s_{it} / \tau_f)}
+                      {\sum_{q_m \in \{q_t\} \cup \mathcal{N}_i} \exp(s_{im} / \tau_f)} .
+
+    Parameters
+    ----------
+    temperature : float
+        :math:`\tau_f` (the paper gives none; 0.1 is SupCon's).
+    alpha : float
+        :math:`\alpha \in (0, 1)`, the share of the other view (the paper gives
+        none; 1/7 is DSCL's released default, :math:`\beta = 6`).
+    focusing : float
+        :math:`\eta \ge 0` (the paper gives none; 1 is a mild focus). 0 turns the
+        focusing weight off.
+    weighting : {"logit", "log_prob"}
+        ``"logit"`` is the paper's formula: :math:`w_t` multiplies the positive's
+        logit in the numerator. ``"log_prob"`` multiplies the log-probability
+        (DSCL's form).
+    denominator : {"decoupled", "full"}
+        ``"decoupled"`` is the paper's :math:`\{q_t\} \cup \mathcal{N}_i`;
+        ``"full"`` sums over every other view (SupCon's).
+    detach_focus : bool
+        Treat the focusing weight :math:`(1 - s_{it})^\eta` as a constant. Without
+        it, :math:`(1-s)^\eta s` peaks at :math:`s = 1/(1+\eta)` and the numerator
+        would push easier positives apart.
+    reduction : {"mean", "sum", "none"}
+        ``"none"`` returns ``(N, 2)``: one loss per anchor (sample, view).
+
+    Notes
+    -----
+    A label of ``-1`` means "no pseudo-label yet": the sample is its own class,
+    with only its other view as positive. When :math:`\mathcal{P}_i` is empty
+    the whole positive weight goes to :math:`q_i^+` (:math:`w_r = 1`, DSCL's
+    normalisation; the paper's second case is undefined there).
+    ``weighting="log_prob"``, ``denominator="full"``, ``focusing=0`` is the DSCL
+    loss. Everything is computed in log space, in float32 (float64 stays
+    float64), also under autocast.
+
+    Examples
+    --------
+    >>> loss_fn = FDCLLoss()
+    >>> features = torch.randn(16, 2, 32, requires_grad=True)
+    >>> labels = torch.randint(-1, 5, (16,))
+    >>> loss_fn(features, labels).backward()
+    """
+
+    def __init__(
+        self,
+        temperature: float = 0.1,
+        alpha: float = 1 / 7,
+        focusing: float = 1.0,
+        weighting: str = "logit",
+        denominator: str = "decoupled",
+        detach_focus: bool = True,
+        reduction: str = "mean",
+    ) -> None:
+        super().__init__()
+        self.temperature = check_positive("temperature", temperature)
+        if not 0.0 < float(alpha) < 1.0:
+            raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
+        if not math.isfinite(float(focusing)) or float(focusing) < 0:
+            raise ValueError(f"focusing must be a finite number >= 0, got {focusing}")
+        self.alpha = float(alpha)
+        self.focusing = float(focusing)
+        self.weighting = check_choice("weighting", weighting, WEIGHTINGS)
+        self.denominator = check_choice("denominator", denominator, DENOMINATORS)
+        self.detach_focus = bool(detach_focus)
+        self.reduction = check_choice("reduction", reduction, REDUCTIONS)
+
+    def forward(self, features: Tensor, labels: Tensor, *, mask: Tensor | None = None) -> Tensor:
+        """FDCL loss of two views per sample.
+
+        Parameters
+        ----------
+        features : Tensor
+            ``(N, 2, D)`` embeddings of two views of each sample.
+        labels : Tensor
+            ``(N,)`` integer pseudo-labels, ``-1`` for "none yet".
+        mask : Tensor, optional
+            ``(N,)`` bool, True = valid. Invalid samples take no part at all.
+
+        Returns
+        -------
+        Tensor
+            Scalar, or ``(N, 2)`` for ``reduction="none"`` (0 where invalid).
+        """
+        check_features("features", features, "(N, 2, D)", 3)
+        if features.shape[1] != 2:
+            raise ValueError(
+                f"features must be (N, 2, D) with two views, got {tuple(features.shape)}"
+            )
+        n = features.shape[0]
+        check_labels("labels", labels, n)
+        if bool((labels < -1).any()):
+            raise ValueError("labels must be >= 0, or -1 for 'no pseudo-label'")
+        valid = check_mask(mask, n, features.device)
+
+        with torch.autocast(device_type=features.device.type, enabled=False):
+            views = F.normalize(features.to(compute_dtype(features)), dim=2)
+            if mask is not None:
+                views, labels = views[valid], labels[valid]
+            count = views.shape[0]
+            stacked = torch.cat([views[:, 0], views[:, 1]], dim=0)  # view-major (2N', D)
+            per_anchor = _fdcl_from_similarity(
+                stacked @ stacked.T,
+                labels,
+                temperature=self.temperature,
+                alpha=self.alpha,
+                focusing=self.focusing,
+                weighting=self.weighting,
+                denominator=self.denominator,
+                detach_focus=self.detach_focus,
+            )
+            per_anchor = per_anchor.view(2, count).T
+            if mask is not None:
+                per_anchor = per_anchor.new_zeros(n, 2).masked_scatter(
+                    valid.unsqueeze(1).expand(n, 2), per_anchor
+                )
+        per_anchor = per_anchor + features.sum() * 0  # connected even when nothing is valid
+        return reduce_loss(per_anchor, valid.unsqueeze(1).expand(n, 2), self.reduction, features)
+
+    def extra_repr(self) -> str:
+        return (
+            f"temperature={self.temperature}, alpha={self.alpha}, focusing={self.focusing}, "
+            f"weighting={self.weighting!r}, denominator={self.denominator!r}, "
+            f"detach_focus={self.detach_focus}, reduction={self.reduction!r}"
+        )
+
+
+def _fdcl_from_similarity(
+    similarity: Tensor,
+    labels: Tensor,
+    *,
+    temperature: float,
+    alpha: float,
+    focusing: float,
+    weighting: str,
+    denominator: str,
+    detach_focus: bool,
+) -> Tensor:
+    r"""Per-anchor FDCL losses from the cosine-similarity matrix of all views.
+
+    .. math::
+
+        L_i = \frac{-1}{|\mathcal{P}_i| + 1} \sum_{q_t \in \{q_i^+\} \cup \mathcal{P}_i}
+            \Big[ w_r(q_t) (1 - s_{it})^{\eta} \frac{s_{it}}{\tau_f}
+                  - \operatorname{LSE}_{q_m \in \{q_t\} \cup \mathcal{N}_i}
+                    \frac{s_{im}}{\tau_f} \Big]
+
+    (``weighting="logit"``, ``denominator="decoupled"``; the other options
+    change the bracket as described in :class:`FDCLLoss`).
+
+    Parameters
+    ----------
+    similarity : Tensor
+        ``(2N, 2N)`` cosine similarities; row ``a`` is view ``a // N`` of sample ``a % N``.
+    labels : Tensor
+        ``(N,)`` labels, ``-1`` = own class.
+
+    Returns
+    -------
+    Tensor
+        ``(2N,)`` loss of each anchor, in the row order of ``similarity``.
+    """
+    n = labels.shape[0]
+    sample = torch.arange(2 * n, device=similarity.device) % n
+    view_labels = labels[sample]
+    same_sample = sample.unsqueeze(1) == sample.unsqueeze(0)
+    same_label = (view_labels.unsqueeze(1) == view_labels.unsqueeze(0)) & (
+        view_labels >= 0
+    ).unsqueeze(1)
+    other_view = same_sample.logical_xor(
+        torch.eye(2 * n, dtype=torch.bool, device=similarity.device)
+    )
+    positive_set = same_label & ~same_sample  # P_i
+    negative_set = ~(same_label | same_sample)  # N_i
+
+    num_positives = positive_set.sum(dim=1).to(similarity.dtype)  # |P_i|
+    other_view_weight = torch.where(num_positives > 0, alpha * (num_positives + 1), 1.0)
+    positive_set_weight = (1 - alpha) * (num_positives + 1) / num_positives.clamp(min=1)
+    class_weight = torch.where(
+        other_view,
+        other_view_weight.unsqueeze(1),
+        torch.where(positive_set, positive_set_weight.unsqueeze(1), 0.0),
+    )
+    focus_similarity = similarity.detach() if detach_focus else similarity
+    focus_weight = (1 - focus_similarity).clamp(min=0).pow(focusing)
+    weight = class_weight * focus_weight  # w_fdcl, zero off the positives
+
+    logits = similarity / temperature
+    if denominator == "decoupled":
+        negative_lse = torch.logsumexp(logits.masked_fill(~negative_set, float("-inf")), dim=1)
+        log_denominator = torch.logaddexp(logits, negative_lse.unsqueeze(1))
+    else:
+        self_mask = same_sample & ~other_view
+        log_denominator = torch.logsumexp(logits.masked_fill(self_mask, float("-inf")), dim=1)
+        log_denominator = log_denominator.unsqueeze(1)
+    if weighting == "logit":
+        terms = weight * logits - log_denominator
+    else:
+        terms = weight * (logits - log_denominator)
+    positives = other_view | positive_set
+    return -terms.masked_fill(~positives, 0.0).sum(dim=1) / (num_positives + 1)

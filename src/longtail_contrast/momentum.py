@@ -1,0 +1,132 @@
+"""Cosine momentum schedule and the momentum (key) encoder of AMCL.
+
+The paper (SAIL §3.6) replaces MoCo's fixed momentum with
+
+.. math::
+
+    m(e) = m_f - (m_f - m_b)\\,\\frac{1 + \\cos(\\pi e / E_{\\max})}{2},
+    \\qquad
+    \\theta_k \\leftarrow m(e)\\,\\theta_k + (1 - m(e))\\,\\theta_q .
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import torch
+from torch import nn
+
+__all__ = ["CosineMomentumSchedule", "MomentumEncoder"]
+
+
+class CosineMomentumSchedule:
+    r"""Cosine schedule of the momentum coefficient, from ``base`` to ``final``.
+
+    .. math::
+
+        m(e) = m_f - (m_f - m_b)\,\frac{1 + \cos(\pi e / E)}{2}, \qquad e \in [0, E]
+
+    Parameters
+    ----------
+    base : float
+        :math:`m_b`, the momentum at the start of training (paper: 0.95).
+    final : float
+        :math:`m_f`, the momentum at the end of training (paper: 0.999).
+    total : float
+        :math:`E_{\max}`, the training length in the unit ``progress`` is given in
+        (epochs by default; paper: 120).
+
+    Examples
+    --------
+    >>> schedule = CosineMomentumSchedule(base=0.95, final=0.999, total=120)
+    >>> schedule(0.0), schedule(120.0)
+    (0.95, 0.999)
+    """
+
+    def __init__(self, base: float = 0.95, final: float = 0.999, total: float = 120) -> None:
+        for name, value in (("base", base), ("final", final)):
+            if not 0.0 <= float(value) <= 1.0:
+                raise ValueError(f"{name} must lie in [0, 1], got {value}")
+        if not math.isfinite(float(total)) or float(total) <= 0:
+            raise ValueError(f"total must be a finite number > 0, got {total}")
+        self.base = float(base)
+        self.final = float(final)
+        self.total = float(total)
+
+    def __call__(self, progress: float) -> float:
+        """Momentum at ``progress`` (fractional epochs allowed), clamped to ``[0, total]``."""
+        progress = float(progress)
+        if math.isnan(progress):
+            raise ValueError("progress must be a number, got nan")
+        e = min(max(progress, 0.0), self.total)
+        return (
+            self.final - (self.final - self.base) * (1.0 + math.cos(math.pi * e / self.total)) / 2.0
+        )
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(base={self.base}, final={self.final}, total={self.total})"
+
+
+class MomentumEncoder(nn.Module):
+    r"""An exponential-moving-average copy of an encoder (MoCo's key encoder).
+
+    Holds a deep copy of ``module`` whose parameters never require grad. Each
+    :meth:`update` moves the copy towards the online module,
+    :math:`\theta_k \leftarrow m\,\theta_k + (1 - m)\,\theta_q`, with
+    :math:`m` from ``schedule``, and copies the buffers (e.g. BatchNorm
+    statistics).
+
+    The online module is referenced, not registered: ``state_dict()`` holds
+    only the copy (``target.*``), and moving the online module to another
+    device is the caller's business (move the parent model that owns both).
+
+    Parameters
+    ----------
+    module : nn.Module
+        The online (query) encoder :math:`\theta_q`. Pass the bare module, not a
+        ``DistributedDataParallel`` wrapper.
+    schedule : CosineMomentumSchedule
+        Gives the momentum for a training progress.
+
+    Examples
+    --------
+    >>> encoder = nn.Linear(4, 2)
+    >>> key_encoder = MomentumEncoder(encoder, CosineMomentumSchedule(total=10))
+    >>> m = key_encoder.update(progress=0.5)   # after each optimiser step
+    >>> keys = key_encoder(torch.randn(3, 4))  # no grad
+    """
+
+    def __init__(self, module: nn.Module, schedule: CosineMomentumSchedule) -> None:
+        super().__init__()
+        if not isinstance(module, nn.Module):
+            raise TypeError(f"module must be an nn.Module, got {type(module).__name__}")
+        self.schedule = schedule
+        self.__dict__["online"] = module  # referenced, not a submodule
+        self.target = copy.deepcopy(module)
+        self.target.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, progress: float) -> float:
+        """Take one EMA step at training ``progress``; return the momentum used."""
+        momentum = self.schedule(progress)
+        online_params = list(self.online.parameters())
+        target_params = list(self.target.parameters())
+        online_buffers = list(self.online.buffers())
+        target_buffers = list(self.target.buffers())
+        if len(online_params) != len(target_params) or len(online_buffers) != len(target_buffers):
+            raise RuntimeError(
+                "the online module's structure changed since MomentumEncoder was built"
+            )
+        if target_params:
+            torch._foreach_mul_(target_params, momentum)
+            torch._foreach_add_(target_params, online_params, alpha=1.0 - momentum)
+        for target_buffer, online_buffer in zip(target_buffers, online_buffers, strict=True):
+            target_buffer.copy_(online_buffer)
+        return momentum
+
+    def forward(self, *args: Any, **kwargs: Any) -> Any:
+        """Run the momentum copy without building a graph."""
+        with torch.no_grad():
+            return self.target(*args, **kwargs)
