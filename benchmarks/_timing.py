@@ -19,6 +19,22 @@ def median_seconds(fn: Callable[[], object], repeats: int = 7, warmup: int = 2) 
     return statistics.median(times)
 
 
+def interleaved_medians(
+    ours: Callable[[], object], baseline: Callable[[], object], repeats: int = 15, warmup: int = 2
+) -> tuple[float, float]:
+    """Median wall times of ``ours()`` and ``baseline()``, run alternately so drift hits both."""
+    for _ in range(warmup):
+        ours()
+        baseline()
+    ours_times, baseline_times = [], []
+    for _ in range(repeats):
+        for fn, times in ((ours, ours_times), (baseline, baseline_times)):
+            start = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - start)
+    return statistics.median(ours_times), statistics.median(baseline_times)
+
+
 def report(name: str, ours: float, baseline: float, baseline_name: str, bar: str) -> None:
     """Print one comparison line: our time, the baseline's, their ratio and the bar it must meet."""
     print(

@@ -10,7 +10,7 @@ import argparse
 
 import torch
 import torch.nn.functional as F
-from _timing import median_seconds, report
+from _timing import interleaved_medians, report
 
 from longtail_contrast import AMCLLoss
 
@@ -21,7 +21,7 @@ def main() -> None:
     parser.add_argument("--dim", type=int, default=128)
     parser.add_argument("--queue", type=int, default=65536)
     parser.add_argument("--negatives", type=int, default=256)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=15)
     args = parser.parse_args()
     torch.manual_seed(0)
     n, d, m = args.batch, args.dim, args.queue
@@ -50,10 +50,9 @@ def main() -> None:
         f"AMCL N={n} D={d} queue={m} negatives={args.negatives}, "
         f"torch {torch.__version__}, {torch.get_num_threads()} threads"
     )
-    t_ours = median_seconds(ours, args.repeats)
-    t_moco = median_seconds(moco_infonce, args.repeats)
-    t_bare = median_seconds(bare_matmul, args.repeats)
+    t_ours, t_moco = interleaved_medians(ours, moco_infonce, args.repeats)
     report("AMCL fwd+bwd vs MoCo InfoNCE fwd+bwd", t_ours, t_moco, "moco", "<= 0.5")
+    t_ours, t_bare = interleaved_medians(ours, bare_matmul, args.repeats)
     report("AMCL fwd+bwd vs bare no-grad q @ queue.T", t_ours, t_bare, "matmul", "<= 2.5")
 
 

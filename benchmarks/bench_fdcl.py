@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import torch
-from _timing import median_seconds, report
+from _timing import interleaved_medians, report
 
 from longtail_contrast import FDCLLoss
 
@@ -24,7 +24,7 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=512)
     parser.add_argument("--dim", type=int, default=128)
     parser.add_argument("--classes", type=int, default=5)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--loop-batch", type=int, default=32, help="batch of the literal loop")
     args = parser.parse_args()
     try:
@@ -49,8 +49,7 @@ def main() -> None:
         f"FDCL N={n} D={d} classes={args.classes}, torch {torch.__version__}, "
         f"{torch.get_num_threads()} threads"
     )
-    t_ours = median_seconds(ours, args.repeats)
-    t_pml = median_seconds(pml_supcon, args.repeats)
+    t_ours, t_pml = interleaved_medians(ours, pml_supcon, args.repeats)
     report(
         "FDCL fwd+bwd vs pytorch-metric-learning SupConLoss fwd+bwd", t_ours, t_pml, "pml", "<= 1.0"
     )
@@ -65,8 +64,7 @@ def main() -> None:
     def literal_loop() -> None:
         fdcl_oracle(small, small_labels, denominator="decoupled", **options).mean().backward()
 
-    t_small = median_seconds(ours_small, args.repeats)
-    t_loop = median_seconds(literal_loop, max(3, args.repeats // 2), warmup=1)
+    t_small, t_loop = interleaved_medians(ours_small, literal_loop, repeats=5, warmup=1)
     report(
         f"FDCL fwd+bwd vs the literal per-anchor loop (N={args.loop_batch}, float64)",
         t_small,

@@ -1,12 +1,12 @@
-"""Cosine momentum schedule and the momentum (key) encoder of AMCL.
+r"""Cosine momentum schedule and the momentum (key) encoder of AMCL.
 
 The paper (SAIL §3.6) replaces MoCo's fixed momentum with
 
-.. math::
-
-    m(e) = m_f - (m_f - m_b)\\,\\frac{1 + \\cos(\\pi e / E_{\\max})}{2},
-    \\qquad
-    \\theta_k \\leftarrow m(e)\\,\\theta_k + (1 - m(e))\\,\\theta_q .
+$$
+m(e) = m_f - (m_f - m_b)\,\frac{1 + \cos(\pi e / E_{\max})}{2},
+\qquad
+\theta_k \leftarrow m(e)\,\theta_k + (1 - m(e))\,\theta_q .
+$$
 """
 
 from __future__ import annotations
@@ -24,18 +24,18 @@ __all__ = ["CosineMomentumSchedule", "MomentumEncoder"]
 class CosineMomentumSchedule:
     r"""Cosine schedule of the momentum coefficient, from ``base`` to ``final``.
 
-    .. math::
-
-        m(e) = m_f - (m_f - m_b)\,\frac{1 + \cos(\pi e / E)}{2}, \qquad e \in [0, E]
+    $$
+    m(e) = m_f - (m_f - m_b)\,\frac{1 + \cos(\pi e / E)}{2}, \qquad e \in [0, E]
+    $$
 
     Parameters
     ----------
     base : float
-        :math:`m_b`, the momentum at the start of training (paper: 0.95).
+        $m_b$, the momentum at the start of training (paper: 0.95).
     final : float
-        :math:`m_f`, the momentum at the end of training (paper: 0.999).
+        $m_f$, the momentum at the end of training (paper: 0.999).
     total : float
-        :math:`E_{\max}`, the training length in the unit ``progress`` is given in
+        $E_{\max}$, the training length in the unit ``progress`` is given in
         (epochs by default; paper: 120).
 
     Examples
@@ -73,9 +73,9 @@ class MomentumEncoder(nn.Module):
     r"""An exponential-moving-average copy of an encoder (MoCo's key encoder).
 
     Holds a deep copy of ``module`` whose parameters never require grad. Each
-    :meth:`update` moves the copy towards the online module,
-    :math:`\theta_k \leftarrow m\,\theta_k + (1 - m)\,\theta_q`, with
-    :math:`m` from ``schedule``, and copies the buffers (e.g. BatchNorm
+    `update` moves the copy towards the online module,
+    $\theta_k \leftarrow m\,\theta_k + (1 - m)\,\theta_q$, with
+    $m$ from ``schedule``, and copies the buffers (e.g. BatchNorm
     statistics).
 
     The online module is referenced, not registered: ``state_dict()`` holds
@@ -85,7 +85,7 @@ class MomentumEncoder(nn.Module):
     Parameters
     ----------
     module : nn.Module
-        The online (query) encoder :math:`\theta_q`. Pass the bare module, not a
+        The online (query) encoder $\theta_q$. Pass the bare module, not a
         ``DistributedDataParallel`` wrapper.
     schedule : CosineMomentumSchedule
         Gives the momentum for a training progress.

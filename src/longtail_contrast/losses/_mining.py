@@ -5,7 +5,7 @@ of thousands of keys, and a gradient only through those ``k``. Building the
 ``(N, M)`` similarity matrix with autograd (MoCo's way) costs a second
 ``(N, M)`` matmul in backward and a fresh ``N x M`` allocation every step.
 Here the similarities are computed once without grad into a reused
-workspace, the top-k are selected exactly, and :class:`_SelectedSimilarity`
+workspace, the top-k are selected exactly, and `_SelectedSimilarity`
 gives them a gradient with a sparse ``(N, U) @ (U, D)`` product in backward,
 where ``U`` is the number of distinct keys selected.
 """
@@ -174,7 +174,7 @@ def selected_similarity(
         ``(M, D)`` keys; treated as constants. The selected rows are copied, so
         the caller may overwrite ``candidates`` (enqueue) before backward.
     values, positions : Tensor
-        ``(N, k)`` outputs of :func:`hardest_similarities` (positions valid).
+        ``(N, k)`` outputs of `hardest_similarities` (positions valid).
 
     Returns
     -------

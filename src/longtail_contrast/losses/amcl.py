@@ -31,7 +31,7 @@ class NegativeQueue(nn.Module):
     Parameters
     ----------
     size : int
-        Capacity :math:`Q_{\\max}`.
+        Capacity $Q_{\\max}$.
     dim : int
         Key dimension ``D``.
 
@@ -91,10 +91,10 @@ class NegativeQueue(nn.Module):
         self.count.fill_(min(int(self.count) + batch, self.size))
 
     def contents(self) -> tuple[Tensor, Tensor]:
-        """The stored ``(keys (L, D), indices (L,))`` in FIFO order, oldest first."""
+        """A copy of the stored ``(keys (L, D), indices (L,))`` in FIFO order, oldest first."""
         count, ptr = int(self.count), int(self.ptr)
         if count < self.size:
-            return self.keys[:count], self.indices[:count]
+            return self.keys[:count].clone(), self.indices[:count].clone()
         order = torch.cat([torch.arange(ptr, self.size), torch.arange(0, ptr)]).to(self.keys.device)
         return self.keys[order], self.indices[order]
 
@@ -113,15 +113,15 @@ class NegativeQueue(nn.Module):
 class AMCLLoss(nn.Module):
     r"""Momentum contrast with similarity-weighted hard negatives from a queue.
 
-    For a query :math:`q` with positive key :math:`k^+` and its top-:math:`N_{neg}`
-    hardest queue negatives :math:`s_1^-, \dots, s_{N_{neg}}^-` (cosine
+    For a query $q$ with positive key $k^+$ and its top-$N_{neg}$
+    hardest queue negatives $s_1^-, \dots, s_{N_{neg}}^-$ (cosine
     similarities),
 
-    .. math::
-
-        w_i = \frac{\exp(s_i^-/\tau_w)}{\sum_j \exp(s_j^-/\tau_w)}, \qquad
-        L_{amcl} = -\log \frac{\exp(s^+/\tau_a)}
-                          {\exp(s^+/\tau_a) + \sum_i w_i \exp(s_i^-/\tau_a)} .
+    $$
+    w_i = \frac{\exp(s_i^-/\tau_w)}{\sum_j \exp(s_j^-/\tau_w)}, \qquad
+    L_{amcl} = -\log \frac{\exp(s^+/\tau_a)}
+                      {\exp(s^+/\tau_a) + \sum_i w_i \exp(s_i^-/\tau_a)} .
+    $$
 
     The keys of the batch are enqueued after the loss is computed (training
     mode only), as in Algorithm 1.
@@ -131,23 +131,23 @@ class AMCLLoss(nn.Module):
     dim : int
         Embedding dimension ``D``.
     queue_size : int
-        Queue capacity :math:`Q_{\max}`.
+        Queue capacity $Q_{\max}$.
     num_negatives : int
-        :math:`N_{neg}`, hard negatives per query (fewer while the queue holds fewer).
+        $N_{neg}$, hard negatives per query (fewer while the queue holds fewer).
     temperature : float
-        :math:`\tau_a`.
+        $\tau_a$.
     weight_temperature : float
-        :math:`\tau_w` of the negative weights.
+        $\tau_w$ of the negative weights.
     weight_norm : {"sum", "mean"}
         ``"sum"`` is the paper's softmax (weights sum to 1). ``"mean"`` multiplies
         the weights by the number of selected negatives (HCL's convention), so
-        that :math:`\tau_w \to \infty` with every queue entry selected is MoCo's
+        that $\tau_w \to \infty$ with every queue entry selected is MoCo's
         InfoNCE.
     detach_weights : bool
-        Treat :math:`w_i` as constants (importance weights). The value is the same.
+        Treat $w_i$ as constants (importance weights). The value is the same.
     exclude_same_index : bool
         Never use a queue entry with the query's dataset index as a negative
-        (a stale key of the same sample). Needs ``indices`` in :meth:`forward`.
+        (a stale key of the same sample). Needs ``indices`` in `forward`.
     reduction : {"mean", "sum", "none"}
         As in ``torch.nn`` losses; ``"none"`` returns ``(N,)``.
 
@@ -338,26 +338,26 @@ def amcl_loss(
 ) -> Tensor:
     r"""The AMCL loss of each query from its positive and selected negative similarities.
 
-    .. math::
-
-        w_i = \frac{\exp(s_i^-/\tau_w)}{\sum_{j=1}^{N_{neg}} \exp(s_j^-/\tau_w)}, \qquad
-        L = -\log \frac{e^{s^+/\tau_a}}{e^{s^+/\tau_a} + \sum_i w_i e^{s_i^-/\tau_a}}
-          = \operatorname{LSE}\big(s^+/\tau_a,\; s_i^-/\tau_a + \log w_i\big) - s^+/\tau_a
+    $$
+    w_i = \frac{\exp(s_i^-/\tau_w)}{\sum_{j=1}^{N_{neg}} \exp(s_j^-/\tau_w)}, \qquad
+    L = -\log \frac{e^{s^+/\tau_a}}{e^{s^+/\tau_a} + \sum_i w_i e^{s_i^-/\tau_a}}
+      = \operatorname{LSE}\big(s^+/\tau_a,\; s_i^-/\tau_a + \log w_i\big) - s^+/\tau_a
+    $$
 
     Parameters
     ----------
     positive : Tensor
-        ``(N,)`` :math:`s^+`.
+        ``(N,)`` $s^+$.
     negative : Tensor
-        ``(N, K)`` :math:`s_i^-` of the selected negatives.
+        ``(N, K)`` $s_i^-$ of the selected negatives.
     selected : Tensor
         ``(N, K)`` bool, False for padding (rows with fewer than ``K`` negatives).
     temperature, weight_temperature : float
-        :math:`\tau_a`, :math:`\tau_w`.
+        $\tau_a$, $\tau_w$.
     weight_norm : {"sum", "mean"}
-        ``"mean"`` multiplies :math:`w` by the number of selected negatives.
+        ``"mean"`` multiplies $w$ by the number of selected negatives.
     detach_weights : bool
-        Stop the gradient through :math:`w`.
+        Stop the gradient through $w$.
 
     Returns
     -------

@@ -28,56 +28,59 @@ DENOMINATORS = ("decoupled", "full")
 class FDCLLoss(nn.Module):
     r"""Supervised contrastive loss with class-aware and focusing weights on the positives.
 
-    Every one of the :math:`2N` views is an anchor :math:`q_i`. Its positives are
-    the other view :math:`q_i^+` and the set :math:`\mathcal{P}_i` of both views of
+    Every one of the $2N$ views is an anchor $q_i$. Its positives are
+    the other view $q_i^+$ and the set $\mathcal{P}_i$ of both views of
     every other sample with the same (pseudo-)label; its negatives
-    :math:`\mathcal{N}_i` are the views with another label. With cosine
-    similarities :math:`s_{it} = \langle q_i, q_t \rangle`,
+    $\mathcal{N}_i$ are the views with another label. With cosine
+    similarities $s_{it} = \langle q_i, q_t \rangle$,
 
-    .. math::
+    $$
+    w_r(q_t) = \begin{cases}
+        \alpha(|\mathcal{P}_i| + 1) & q_t = q_i^+ \\
+        (1 - \alpha)(|\mathcal{P}_i| + 1)/|\mathcal{P}_i| & q_t \in \mathcal{P}_i
+    \end{cases}, \qquad
+    w_t = w_r(q_t)\,(1 - s_{it})^{\eta},
+    $$
 
-        w_r(q_t) = \begin{cases}
-            \alpha(|\mathcal{P}_i| + 1) & q_t = q_i^+ \\
-            (1 - \alpha)(|\mathcal{P}_i| + 1)/|\mathcal{P}_i| & q_t \in \mathcal{P}_i
-        \end{cases}, \qquad
-        w_t = w_r(q_t)\,(1 - s_{it})^{\eta},
-
-    .. math::
-
-        L_i = \frac{-1}{|\mathcal{P}_i| + 1} \sum_{q_t \in \{q_i^+\} \cup \mathcal{P}_i}
-            \log \frac{\exp(w_t\, s_{it} / \tau_f)}
-                      {\sum_{q_m \in \{q_t\} \cup \mathcal{N}_i} \exp(s_{im} / \tau_f)} .
+    $$
+    L_i = \frac{-1}{|\mathcal{P}_i| + 1} \sum_{q_t \in \{q_i^+\} \cup \mathcal{P}_i}
+        \log \frac{\exp(w_t\, s_{it} / \tau_f)}
+                  {\sum_{q_m \in \{q_t\} \cup \mathcal{N}_i} \exp(s_{im} / \tau_f)} .
+    $$
 
     Parameters
     ----------
     temperature : float
-        :math:`\tau_f` (the paper gives none; 0.1 is SupCon's).
+        $\tau_f$ (the paper gives none; 0.1 is SupCon's).
     alpha : float
-        :math:`\alpha \in (0, 1)`, the share of the other view (the paper gives
-        none; 1/7 is DSCL's released default, :math:`\beta = 6`).
+        $\alpha \in (0, 1)$, the share of the other view (the paper gives
+        none; 1/7 is DSCL's released default, $\beta = 6$).
     focusing : float
-        :math:`\eta \ge 0` (the paper gives none; 1 is a mild focus). 0 turns the
+        $\eta \ge 0$ (the paper gives none; 1 is a mild focus). 0 turns the
         focusing weight off.
     weighting : {"logit", "log_prob"}
-        ``"logit"`` is the paper's formula: :math:`w_t` multiplies the positive's
+        ``"logit"`` is the paper's formula: $w_t$ multiplies the positive's
         logit in the numerator. ``"log_prob"`` multiplies the log-probability
         (DSCL's form).
     denominator : {"decoupled", "full"}
-        ``"decoupled"`` is the paper's :math:`\{q_t\} \cup \mathcal{N}_i`;
+        ``"decoupled"`` is the paper's $\{q_t\} \cup \mathcal{N}_i$;
         ``"full"`` sums over every other view (SupCon's).
     detach_focus : bool
-        Treat the focusing weight :math:`(1 - s_{it})^\eta` as a constant. Without
-        it, :math:`(1-s)^\eta s` peaks at :math:`s = 1/(1+\eta)` and the numerator
-        would push easier positives apart.
+        Treat the focusing weight $(1 - s_{it})^\eta$ as a constant. Without
+        it, $(1-s)^\eta s$ peaks at $s = 1/(1+\eta)$ and the numerator
+        would push easier positives apart. In the ``"logit"`` form the unweighted
+        denominator still pushes a positive apart whenever its weight $w_t$ is
+        below its softmax share $p_t$; ``"log_prob"`` pulls every positive.
     reduction : {"mean", "sum", "none"}
         ``"none"`` returns ``(N, 2)``: one loss per anchor (sample, view).
 
     Notes
     -----
     A label of ``-1`` means "no pseudo-label yet": the sample is its own class,
-    with only its other view as positive. When :math:`\mathcal{P}_i` is empty
-    the whole positive weight goes to :math:`q_i^+` (:math:`w_r = 1`, DSCL's
-    normalisation; the paper's second case is undefined there).
+    with only its other view as positive. When $\mathcal{P}_i$ is empty
+    the whole positive weight goes to $q_i^+$ ($w_r = 1$, DSCL's
+    normalisation, where the paper's first case would give $\alpha$ and its
+    second is undefined).
     ``weighting="log_prob"``, ``denominator="full"``, ``focusing=0`` is the DSCL
     loss. Everything is computed in log space, in float32 (float64 stays
     float64), also under autocast.
@@ -186,15 +189,15 @@ def _fdcl_from_similarity(
 ) -> Tensor:
     r"""Per-anchor FDCL losses from the cosine-similarity matrix of all views.
 
-    .. math::
-
-        L_i = \frac{-1}{|\mathcal{P}_i| + 1} \sum_{q_t \in \{q_i^+\} \cup \mathcal{P}_i}
-            \Big[ w_r(q_t) (1 - s_{it})^{\eta} \frac{s_{it}}{\tau_f}
-                  - \operatorname{LSE}_{q_m \in \{q_t\} \cup \mathcal{N}_i}
-                    \frac{s_{im}}{\tau_f} \Big]
+    $$
+    L_i = \frac{-1}{|\mathcal{P}_i| + 1} \sum_{q_t \in \{q_i^+\} \cup \mathcal{P}_i}
+        \Big[ w_r(q_t) (1 - s_{it})^{\eta} \frac{s_{it}}{\tau_f}
+              - \operatorname{LSE}_{q_m \in \{q_t\} \cup \mathcal{N}_i}
+                \frac{s_{im}}{\tau_f} \Big]
+    $$
 
     (``weighting="logit"``, ``denominator="decoupled"``; the other options
-    change the bracket as described in :class:`FDCLLoss`).
+    change the bracket as described in `FDCLLoss`).
 
     Parameters
     ----------
@@ -209,41 +212,82 @@ def _fdcl_from_similarity(
         ``(2N,)`` loss of each anchor, in the row order of ``similarity``.
     """
     n = labels.shape[0]
-    sample = torch.arange(2 * n, device=similarity.device) % n
-    view_labels = labels[sample]
-    same_sample = sample.unsqueeze(1) == sample.unsqueeze(0)
-    same_label = (view_labels.unsqueeze(1) == view_labels.unsqueeze(0)) & (
-        view_labels >= 0
-    ).unsqueeze(1)
-    other_view = same_sample.logical_xor(
-        torch.eye(2 * n, dtype=torch.bool, device=similarity.device)
-    )
-    positive_set = same_label & ~same_sample  # P_i
-    negative_set = ~(same_label | same_sample)  # N_i
-
-    num_positives = positive_set.sum(dim=1).to(similarity.dtype)  # |P_i|
+    eye = torch.eye(n, dtype=torch.bool, device=similarity.device)
+    same_label = (labels.unsqueeze(1) == labels.unsqueeze(0)) & (labels >= 0).unsqueeze(1)
+    positive_set = same_label & ~eye  # P_i at sample level: both views of each member count
+    num_positives = 2 * positive_set.sum(dim=1).to(similarity.dtype)  # |P_i|, (N,)
     other_view_weight = torch.where(num_positives > 0, alpha * (num_positives + 1), 1.0)
     positive_set_weight = (1 - alpha) * (num_positives + 1) / num_positives.clamp(min=1)
-    class_weight = torch.where(
-        other_view,
-        other_view_weight.unsqueeze(1),
-        torch.where(positive_set, positive_set_weight.unsqueeze(1), 0.0),
-    )
-    focus_similarity = similarity.detach() if detach_focus else similarity
-    focus_weight = (1 - focus_similarity).clamp(min=0).pow(focusing)
-    weight = class_weight * focus_weight  # w_fdcl, zero off the positives
 
-    logits = similarity / temperature
+    # (view, sample, view, sample) layout: the sample-level sets broadcast over both views
+    logits = (similarity / temperature).view(2, n, 2, n)
+    focus_source = (similarity.detach() if detach_focus else similarity).view(2, n, 2, n)
+    # q_i^+ of view v of sample i is view 1 - v of sample i
+    other_logit = _other_view(logits)  # (2, N)
+    other_focus = _focusing_weight(_other_view(focus_source), focusing)
+
     if denominator == "decoupled":
-        negative_lse = torch.logsumexp(logits.masked_fill(~negative_set, float("-inf")), dim=1)
-        log_denominator = torch.logaddexp(logits, negative_lse.unsqueeze(1))
+        not_negative = same_label | eye
+        has_negatives = ~not_negative.all(dim=1)
+        # rows without negatives keep a finite bias, so the lse and its gradient stay NaN-free
+        negative_bias = torch.zeros(n, n, dtype=logits.dtype, device=logits.device)
+        negative_bias = negative_bias.masked_fill(
+            not_negative & has_negatives.unsqueeze(1), float("-inf")
+        )
+        negative_lse = torch.logsumexp(logits + negative_bias[None, :, None, :], dim=(2, 3))
+        negative_lse = negative_lse.masked_fill(~has_negatives, float("-inf"))  # (2, N)
+        other_log_denominator = torch.logaddexp(other_logit, negative_lse)  # (2, N)
     else:
-        self_mask = same_sample & ~other_view
-        log_denominator = torch.logsumexp(logits.masked_fill(self_mask, float("-inf")), dim=1)
-        log_denominator = log_denominator.unsqueeze(1)
+        self_mask = torch.eye(2 * n, dtype=torch.bool, device=similarity.device).view(2, n, 2, n)
+        all_lse = torch.logsumexp(logits.masked_fill(self_mask, float("-inf")), dim=(2, 3))
+        other_log_denominator = all_lse
+
+    other_weight = other_view_weight * other_focus  # w_fdcl(q_i^+), (2, N)
     if weighting == "logit":
-        terms = weight * logits - log_denominator
+        total = other_weight * other_logit - other_log_denominator
     else:
-        terms = weight * (logits - log_denominator)
-    positives = other_view | positive_set
-    return -terms.masked_fill(~positives, 0.0).sum(dim=1) / (num_positives + 1)
+        total = other_weight * (other_logit - other_log_denominator)
+
+    if bool(positive_set.any()):
+        focus = _focusing_weight(focus_source, focusing)
+        if denominator == "decoupled":
+            set_log_denominator = torch.logaddexp(logits, negative_lse[:, :, None, None])
+        else:
+            set_log_denominator = all_lse[:, :, None, None].expand_as(logits)
+        if weighting == "logit":
+            weighted = _sum_over_set(focus * logits, positive_set)
+            unweighted = _sum_over_set(set_log_denominator, positive_set)
+            total = total + positive_set_weight * weighted - unweighted
+        else:
+            weighted = _sum_over_set(focus * (logits - set_log_denominator), positive_set)
+            total = total + positive_set_weight * weighted
+    return (-total / (num_positives + 1)).reshape(2 * n)
+
+
+def _other_view(matrix: Tensor) -> Tensor:
+    """``(2, N)`` entries ``matrix[v, i, 1 - v, i]`` of a ``(2, N, 2, N)`` tensor."""
+    return torch.stack([matrix[0, :, 1].diagonal(), matrix[1, :, 0].diagonal()])
+
+
+def _sum_over_set(values: Tensor, members: Tensor) -> Tensor:
+    """``(2, N)`` sums of ``values (2, N, 2, N)`` over both views of the ``members (N, N)``."""
+    return (values.sum(dim=2) * members.to(values.dtype)).sum(dim=2)
+
+
+def _focusing_weight(similarity: Tensor, focusing: float) -> Tensor:
+    r"""The focusing weight $w_f = \max(1 - s, 0)^\eta$.
+
+    Rounding can put a cosine similarity a hair above 1; the clamp keeps the
+    base non-negative. For $\eta < 1$ the slope of $x^\eta$ is infinite at 0,
+    so a base of 0 goes through ``where`` and gets weight 0 with a zero
+    gradient instead of a NaN.
+    """
+    if focusing == 0:
+        return similarity.new_ones(())
+    distance = (1 - similarity).clamp(min=0)
+    if focusing == 1:
+        return distance
+    if focusing > 1:
+        return distance.pow(focusing)
+    nonzero = distance > 0
+    return torch.where(nonzero, torch.where(nonzero, distance, 1.0).pow(focusing), 0.0)
