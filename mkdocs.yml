@@ -1,0 +1,47 @@
+site_name: longtail_contrast
+site_description: Long-tail trajectory prediction components from the SAIL paper, for PyTorch.
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+
+markdown_extensions:
+  - admonition
+  - pymdownx.arithmatex:
+      generic: true
+  - pymdownx.superfences
+  - pymdownx.highlight
+  - toc:
+      permalink: true
+  - tables
+
+extra_javascript:
+  - javascripts/mathjax.js
+  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            merge_init_into_class: true
+            show_signature_annotations: true
+
+nav:
+  - Home: index.md
+  - Install: install.md
+  - Conventions: conventions.md
+  - Components:
+      - Momentum: components/momentum.md
+      - AMCL: components/amcl.md
+      - FDCL: components/fdcl.md
+  - Performance: performance.md
+  - API reference: api.md
