@@ -6,6 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from .. import distributed
 from .._checks import (
     REDUCTIONS,
     check_choice,
@@ -255,11 +256,15 @@ class AMCLLoss(nn.Module):
         loss = reduce_loss(per_query, valid, self.reduction, query)
 
         if enqueue and self.training:
-            self.queue.enqueue(k.detach(), valid_indices)
+            self.queue.enqueue(
+                distributed.gather_concat(k.detach()),
+                distributed.gather_concat(_indices_or_unknown(valid_indices, k.shape[0], k.device)),
+            )
         return loss
 
     def _per_query_loss(self, q: Tensor, k: Tensor, indices: Tensor | None) -> Tensor:
-        if q.shape[0] == 0:
+        n = q.shape[0]
+        if n == 0 and distributed.world_size() == 1:
             return q.new_zeros(0)
         positive = (q * k).sum(dim=1)
         if len(self.queue) > 0:
@@ -267,17 +272,16 @@ class AMCLLoss(nn.Module):
             candidates = self.queue.keys[:count].to(q.dtype)
             candidate_indices = self.queue.indices[:count]
             excluded_rows, excluded_cols = self._same_index_pairs(indices, candidate_indices)
-        else:
-            candidates = k.detach()
-            candidate_indices = indices
+        else:  # the other keys of the batch, gathered over all ranks
+            candidates = distributed.gather_concat(k.detach())
+            candidate_indices = distributed.gather_concat(_indices_or_unknown(indices, n, q.device))
             excluded_rows, excluded_cols = self._same_index_pairs(indices, candidate_indices)
-            diagonal = torch.arange(q.shape[0], device=q.device)
-            excluded_rows = (
-                diagonal if excluded_rows is None else torch.cat([diagonal, excluded_rows])
-            )
-            excluded_cols = (
-                diagonal if excluded_cols is None else torch.cat([diagonal, excluded_cols])
-            )
+            rows = torch.arange(n, device=q.device)
+            own = rows + distributed.local_offset(n, q.device)
+            excluded_rows = rows if excluded_rows is None else torch.cat([rows, excluded_rows])
+            excluded_cols = own if excluded_cols is None else torch.cat([own, excluded_cols])
+        if n == 0 or candidates.shape[0] == 0:
+            return q.new_zeros(n)
         num = min(self.num_negatives, candidates.shape[0])
         values, positions = hardest_similarities(
             q.detach(), candidates, num, excluded_rows, excluded_cols, self._workspace
@@ -325,6 +329,13 @@ class AMCLLoss(nn.Module):
             f"weight_norm={self.weight_norm!r}, detach_weights={self.detach_weights}, "
             f"exclude_same_index={self.exclude_same_index}, reduction={self.reduction!r}"
         )
+
+
+def _indices_or_unknown(indices: Tensor | None, n: int, device: torch.device) -> Tensor:
+    """``indices``, or ``-1`` ("no dataset index") for each of ``n`` rows."""
+    if indices is None:
+        return torch.full((n,), -1, dtype=torch.long, device=device)
+    return indices
 
 
 def amcl_loss(
