@@ -1,15 +1,21 @@
 """longtail_contrast: long-tail trajectory prediction components from the SAIL paper."""
 
+from . import distributed
+from .clustering import EvolvingFeatureClustering
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
 from .momentum import CosineMomentumSchedule, MomentumEncoder
+from .samplers import PseudoLabelBalancedSampler
 
 __version__ = "0.1.0"
 
 __all__ = [
     "AMCLLoss",
     "CosineMomentumSchedule",
+    "EvolvingFeatureClustering",
     "FDCLLoss",
     "MomentumEncoder",
     "NegativeQueue",
+    "PseudoLabelBalancedSampler",
     "__version__",
+    "distributed",
 ]
