@@ -54,6 +54,12 @@ class EvolvingFeatureClustering(nn.Module):
         ``"auto"``: torch for a CUDA bank, faiss otherwise.
     niter : int
         k-means iterations.
+    n_init : int
+        k-means runs from different k-means++ seeds; the run with the lowest
+        intra-cluster variance is kept. One run (the default, as in the
+        benchmark's baselines) misses well-separated long-tailed clusters about
+        once in a hundred layouts; three runs make that vanishingly rare at three
+        times the cost.
     seed : int
         Seed of the k-means initialisation.
     bank_dtype : torch.dtype
@@ -117,6 +123,7 @@ class EvolvingFeatureClustering(nn.Module):
         every: int | None = 5,
         backend: str = "faiss",
         niter: int = 20,
+        n_init: int = 1,
         seed: int = 0,
         bank_dtype: torch.dtype = torch.float32,
     ) -> None:
@@ -127,6 +134,7 @@ class EvolvingFeatureClustering(nn.Module):
             ("num_clusters", num_clusters, 1),
             ("warmup_epochs", warmup_epochs, 0),
             ("niter", niter, 1),
+            ("n_init", n_init, 1),
         ):
             if int(value) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {value}")
@@ -143,6 +151,7 @@ class EvolvingFeatureClustering(nn.Module):
         self.every = None if every is None else int(every)
         self.backend = backend
         self.niter = int(niter)
+        self.n_init = int(n_init)
         self.seed = int(seed)
         self.register_buffer("bank", torch.zeros(self.num_samples, self.dim, dtype=bank_dtype))
         self.register_buffer("seen", torch.zeros(self.num_samples, dtype=torch.bool))
@@ -181,13 +190,16 @@ class EvolvingFeatureClustering(nn.Module):
             raise ValueError(f"features must be (N, {self.dim}), got {tuple(features.shape)}")
         self._check_indices(indices, features.shape[0])
         features = distributed.gather_concat(features.detach())
-        indices = distributed.gather_concat(indices.to(self.bank.device))
+        indices = distributed.gather_concat(indices.to(self.bank.device, torch.long))
         if indices.numel() == 0:
             return
         unique, inverse = torch.unique(indices, return_inverse=True)
         positions = torch.arange(indices.numel(), device=indices.device)
         last = torch.full_like(unique, -1).scatter_reduce(0, inverse, positions, reduce="amax")
-        self.bank[unique] = features[last].to(self.bank)
+        rows = features[last].to(self.bank)
+        if not bool(torch.isfinite(rows).all()):
+            raise ValueError(f"features overflow the bank's {self.bank.dtype} (|x| too large)")
+        self.bank[unique] = rows
         self.seen[unique] = True
 
     def step(self, epoch: int) -> bool:
@@ -289,10 +301,22 @@ class EvolvingFeatureClustering(nn.Module):
         if backend == "auto":
             backend = "torch" if features.is_cuda else "faiss"
         generator = torch.Generator(device=features.device).manual_seed(self.seed)
-        initial = kmeans_plus_plus(features, num, generator)
-        if backend == "faiss":
-            return kmeans_faiss(features, initial, self.niter)
-        return kmeans_torch(features, initial, self.niter)
+        best: tuple[Tensor, Tensor] | None = None
+        best_inertia = math.inf
+        for _ in range(self.n_init):
+            initial = kmeans_plus_plus(features, num, generator)
+            if backend == "faiss":
+                centroids, labels = kmeans_faiss(features, initial, self.niter)
+            else:
+                centroids, labels = kmeans_torch(features, initial, self.niter)
+            if self.n_init == 1:
+                return centroids, labels
+            point_norms = (features * features).sum(1)
+            inertia = float(_assign(features, point_norms, centroids, accumulate=False)[1].sum())
+            if inertia < best_inertia:
+                best, best_inertia = (centroids, labels), inertia
+        assert best is not None
+        return best
 
     def _stable_ids(self, centroids: Tensor, sizes: Tensor) -> Tensor:
         """Map each new cluster to an id in ``[0, C)`` (Hungarian matching to the old centroids)."""
@@ -329,7 +353,7 @@ class EvolvingFeatureClustering(nn.Module):
         return (
             f"num_samples={self.num_samples}, dim={self.dim}, num_clusters={self.num_clusters}, "
             f"warmup_epochs={self.warmup_epochs}, every={self.every}, backend={self.backend!r}, "
-            f"niter={self.niter}"
+            f"niter={self.niter}, n_init={self.n_init}"
         )
 
 
@@ -444,34 +468,45 @@ def _assign(
 
 @torch.no_grad()
 def kmeans_plus_plus(features: Tensor, num_clusters: int, generator: torch.Generator) -> Tensor:
-    """k-means++ seeding of ``(num_clusters, D)`` centroids from ``features`` ``(n, D)``.
+    """Greedy k-means++ seeding of ``(num_clusters, D)`` centroids from ``features`` ``(n, D)``.
 
-    The first centroid is a uniformly drawn point; each next one is drawn with
-    probability proportional to the squared distance to the nearest centroid so far.
+    The first centroid is a uniformly drawn point. Each next one is the best of
+    ``2 + ln(num_clusters)`` candidates drawn with probability proportional to
+    the squared distance to the nearest centroid so far: the candidate that
+    lowers the total squared distance most (as scikit-learn seeds). Plain
+    k-means++ with one draw per step often splits a large cluster and merges two
+    small ones when the cluster sizes are long-tailed.
     """
     points = features.float()
     n = points.shape[0]
     point_norms = (points * points).sum(1)
+    num_candidates = 2 + int(math.log(num_clusters))
     first = torch.randint(n, (1,), generator=generator, device=generator.device).to(points.device)
     centroids = [points[first[0]]]
 
-    def squared_distance_to(centroid: Tensor) -> Tensor:
-        return (point_norms - 2 * points @ centroid + centroid @ centroid).clamp(min=0)
+    def squared_distances_to(candidates: Tensor) -> Tensor:  # (c, D) -> (c, n)
+        cross = candidates @ points.T
+        return (point_norms - 2 * cross + (candidates * candidates).sum(1, keepdim=True)).clamp(
+            min=0
+        )
 
-    closest = squared_distance_to(centroids[0])
+    closest = squared_distances_to(centroids[0].unsqueeze(0))[0]
     for _ in range(1, num_clusters):
-        total = closest.sum()
-        if float(total) <= 0:  # every point coincides with a centroid: duplicates
-            pick = torch.randint(n, (1,), generator=generator, device=generator.device)
-        else:  # inverse-CDF draw: torch.multinomial is limited to 2^24 categories
-            cumulative = closest.double().cumsum(0)
-            threshold = torch.rand(
-                1, generator=generator, device=generator.device, dtype=torch.float64
+        cumulative = closest.double().cumsum(0)
+        if float(cumulative[-1]) <= 0:  # every point coincides with a centroid: duplicates
+            picks = torch.randint(
+                n, (num_candidates,), generator=generator, device=generator.device
             )
-            pick = torch.searchsorted(cumulative, threshold.to(points.device) * cumulative[-1])
-            pick = pick.clamp(max=n - 1)
-        centroids.append(points[pick.to(points.device)[0]])
-        closest = torch.minimum(closest, squared_distance_to(centroids[-1]))
+        else:  # inverse-CDF draws: torch.multinomial is limited to 2^24 categories
+            uniform = torch.rand(
+                num_candidates, generator=generator, device=generator.device, dtype=torch.float64
+            )
+            picks = torch.searchsorted(cumulative, uniform.to(points.device) * cumulative[-1])
+        candidates = points[picks.to(points.device).clamp(max=n - 1)]
+        potentials = torch.minimum(closest, squared_distances_to(candidates))  # (c, n)
+        best = int(potentials.double().sum(1).argmin())
+        centroids.append(candidates[best])
+        closest = potentials[best]
     return torch.stack(centroids)
 
 
