@@ -158,7 +158,11 @@ class AMCLLoss(nn.Module):
     exactly, and only the selected ones get a gradient (w.r.t. the query). The
     negatives carry no gradient. When the queue is empty, the other keys of the
     batch serve as negatives. Computation is in float32 (float64 inputs stay
-    float64), also under autocast.
+    float64), also under autocast. Under ``torch.distributed`` the keys (and
+    indices) of every rank are gathered in rank order before enqueue, so all
+    queues stay identical, and the empty-queue negatives are the global batch;
+    the loss itself covers the local queries (see the docs' "Distributed
+    training" page for the gradient convention).
 
     Examples
     --------
