@@ -39,9 +39,12 @@ nav:
   - Home: index.md
   - Install: install.md
   - Conventions: conventions.md
+  - Distributed training: distributed.md
   - Components:
       - Momentum: components/momentum.md
       - AMCL: components/amcl.md
       - FDCL: components/fdcl.md
+      - EFC: components/efc.md
+      - Sampler: components/sampler.md
   - Performance: performance.md
   - API reference: api.md

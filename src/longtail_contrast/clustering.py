@@ -48,10 +48,11 @@ class EvolvingFeatureClustering(nn.Module):
         clusters once, at the end of the warm-up, and freezes the labels (the
         paper's static-clustering ablation).
     backend : {"faiss", "torch", "auto"}
+        Both start from the same greedy k-means++ seeds (`kmeans_plus_plus`).
         ``"faiss"``: `faiss.Kmeans` trained on every seen row (faiss would
         otherwise subsample to 256 points per centroid). ``"torch"``: Lloyd's
-        algorithm with k-means++ seeding in pure torch, on the bank's device.
-        ``"auto"``: torch for a CUDA bank, faiss otherwise.
+        algorithm in pure torch, on the bank's device. ``"auto"``: torch for a
+        CUDA bank, faiss otherwise.
     niter : int
         k-means iterations.
     n_init : int
@@ -206,11 +207,11 @@ class EvolvingFeatureClustering(nn.Module):
         """Re-cluster if ``epoch`` is a clustering epoch; return whether it did.
 
         Fires when ``epoch >= warmup_epochs`` and ``(epoch - warmup_epochs) % every == 0``
-        (with ``every=None``: only the first time), at most once per epoch, and
-        only once a sample has been seen.
+        (with ``every=None``: only the first time), only for an epoch later than the
+        last clustering's, and only once a sample has been seen.
         """
         epoch = int(epoch)
-        if epoch < self.warmup_epochs or epoch == int(self.last_epoch):
+        if epoch < self.warmup_epochs or epoch <= int(self.last_epoch):
             return False
         if self.every is None:
             due = self.num_clusterings == 0
@@ -218,13 +219,18 @@ class EvolvingFeatureClustering(nn.Module):
             due = (epoch - self.warmup_epochs) % self.every == 0
         if not due or not bool(self.seen.any()):
             return False
-        self.last_epoch.fill_(epoch)
-        self.recluster()
+        self.recluster(epoch)
         return True
 
     @torch.no_grad()
-    def recluster(self) -> None:
-        """Cluster the seen rows now and relabel every seen sample (stable ids)."""
+    def recluster(self, epoch: int | None = None) -> None:
+        """Cluster the seen rows now and relabel every seen sample (stable ids).
+
+        ``epoch`` is recorded in `cluster_epochs` and `last_epoch`; without it the
+        clustering is recorded at `last_epoch` (-1 before any scheduled one).
+        """
+        if epoch is not None:
+            self.last_epoch.fill_(int(epoch))
         new_assignments = torch.full_like(self.assignments, -1)
         new_centroids = torch.zeros_like(self.centroids)
         new_valid = torch.zeros_like(self.centroid_valid)
@@ -255,9 +261,10 @@ class EvolvingFeatureClustering(nn.Module):
 
     def labels(self, indices: Tensor) -> Tensor:
         """Pseudo-labels ``(N,)`` of the samples ``indices`` ``(N,)``; ``-1`` where none yet."""
-        if not isinstance(indices, Tensor) or indices.dim() != 1:
-            shape = tuple(indices.shape) if isinstance(indices, Tensor) else type(indices).__name__
-            raise ValueError(f"indices must be a (N,) tensor, got {shape}")
+        if not isinstance(indices, Tensor):
+            raise TypeError(f"indices must be an integer tensor, got {type(indices).__name__}")
+        if indices.dim() != 1:
+            raise ValueError(f"indices must be (N,), got {tuple(indices.shape)}")
         self._check_indices(indices, indices.shape[0])
         return self.assignments[indices.to(self.assignments.device)].clone()
 
@@ -403,7 +410,7 @@ def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
     """Lloyd's k-means in torch, on the device of ``features`` ``(n, D)``.
 
     Each iteration is one pass over the data in chunks: the assignment
-    (nearest centroid by one matmul) and the centroid sums (``index_add_``) of a
+    (nearest centroid by one matmul) and the centroid sums (a one-hot matmul) of a
     chunk are computed while it is in cache. An empty cluster is re-seeded
     with the point farthest from its centroid.
 

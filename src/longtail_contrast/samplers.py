@@ -22,14 +22,17 @@ class PseudoLabelBalancedSampler(Sampler[int]):
     cluster (and the group of samples still labelled ``-1``) is drawn equally
     often; before any label exists every sample has the same weight. Draws are
     with replacement and reproducible: epoch ``e`` uses a generator seeded
-    with ``seed + e`` (call `set_epoch` each epoch).
+    with ``seed + e`` (call `set_epoch` each epoch). Draws use the inverse CDF
+    of the weights, so datasets beyond `torch.multinomial`'s 2^24 categories
+    work.
 
     Parameters
     ----------
     labels_fn : Callable[[], Tensor]
         Returns the ``(num_samples,)`` int64 pseudo-labels, ``-1`` for none;
-        called at the start of every iteration, so new clusterings take effect
-        at the next epoch. E.g. ``lambda: efc.labels(torch.arange(num_samples))``.
+        called at the start of every iteration over the sampler, so a new
+        clustering takes effect at the next pass.
+        E.g. ``lambda: efc.labels(torch.arange(num_samples))``.
     num_samples : int
         Dataset size.
     num_draws : int, optional
@@ -109,7 +112,11 @@ class PseudoLabelBalancedSampler(Sampler[int]):
     def __iter__(self) -> Iterator[int]:
         generator = torch.Generator().manual_seed(self.seed + self.epoch)
         total = math.ceil(self.num_draws / self.world_size) * self.world_size
-        draws = torch.multinomial(self.weights(), total, replacement=True, generator=generator)
+        # inverse-CDF draws: torch.multinomial is limited to 2^24 categories
+        cumulative = self.weights().cumsum(0)
+        uniform = torch.rand(total, generator=generator, dtype=torch.float64)
+        draws = torch.searchsorted(cumulative, uniform * cumulative[-1], right=True)
+        draws = draws.clamp(max=self.num_samples - 1)
         return iter(draws[self.rank :: self.world_size].tolist())
 
     def __len__(self) -> int:
