@@ -22,6 +22,7 @@ if [ "$status" -ne 0 ]; then
 fi
 
 echo "== mkdocs build --strict"
+export NO_MKDOCS_2_WARNING=1  # mkdocs-material end-of-life banner
 site_dir=$(mktemp -d)
 log_file=$(mktemp)
 trap 'rm -rf "$site_dir" "$log_file"' EXIT

@@ -1,6 +1,6 @@
 """longtail_contrast: long-tail trajectory prediction components from the SAIL paper."""
 
-from . import distributed
+from . import attributes, distributed
 from .clustering import EvolvingFeatureClustering
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
 from .momentum import CosineMomentumSchedule, MomentumEncoder
@@ -17,5 +17,6 @@ __all__ = [
     "NegativeQueue",
     "PseudoLabelBalancedSampler",
     "__version__",
+    "attributes",
     "distributed",
 ]

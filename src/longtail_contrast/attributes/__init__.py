@@ -1,0 +1,28 @@
+"""Long-tail attributes (SAIL §3.3), state categories, tail subsets and their normaliser."""
+
+from .categories import CategoryThresholds, StateCategory, state_category
+from .metrics import (
+    StateComponents,
+    collision_risk,
+    finite_difference_velocity,
+    prediction_error,
+    state_complexity,
+    state_components,
+)
+from .normalize import AttributeNormalizer
+from .tails import tail_mask, tail_subsets
+
+__all__ = [
+    "AttributeNormalizer",
+    "CategoryThresholds",
+    "StateCategory",
+    "StateComponents",
+    "collision_risk",
+    "finite_difference_velocity",
+    "prediction_error",
+    "state_category",
+    "state_complexity",
+    "state_components",
+    "tail_mask",
+    "tail_subsets",
+]
