@@ -46,5 +46,7 @@ nav:
       - FDCL: components/fdcl.md
       - EFC: components/efc.md
       - Sampler: components/sampler.md
+      - Attributes: components/attributes.md
+      - Attribute heads: components/heads.md
   - Performance: performance.md
   - API reference: api.md

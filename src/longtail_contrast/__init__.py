@@ -2,6 +2,7 @@
 
 from . import attributes, distributed
 from .clustering import EvolvingFeatureClustering
+from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
 from .momentum import CosineMomentumSchedule, MomentumEncoder
 from .samplers import PseudoLabelBalancedSampler
@@ -10,6 +11,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AMCLLoss",
+    "AttributeHeads",
+    "AttributeOutput",
     "CosineMomentumSchedule",
     "EvolvingFeatureClustering",
     "FDCLLoss",
@@ -17,6 +20,7 @@ __all__ = [
     "NegativeQueue",
     "PseudoLabelBalancedSampler",
     "__version__",
+    "attribute_loss",
     "attributes",
     "distributed",
 ]
