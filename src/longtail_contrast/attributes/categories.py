@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from ._kinematics import motion
 from ._validation import check_dt, check_positions, check_valid, working_dtype
 
 __all__ = ["CategoryThresholds", "StateCategory", "state_category"]
@@ -109,22 +110,16 @@ def state_category(
     if steps < 3:
         return category
 
-    velocity = (pos[:, 1:] - pos[:, :-1]) / dt
-    velocity_valid = valid[:, 1:] & valid[:, :-1]
-    speed = torch.linalg.vector_norm(velocity, dim=-1)
-    acceleration = (speed[:, 1:] - speed[:, :-1]) / dt
-    acceleration_valid = velocity_valid[:, 1:] & velocity_valid[:, :-1]
+    kinematics = motion(pos, valid, dt, thresholds.min_speed)
+    acceleration = (kinematics.speed[:, 1:] - kinematics.speed[:, :-1]) / dt
+    acceleration_valid = kinematics.velocity_valid[:, 1:] & kinematics.velocity_valid[:, :-1]
     inf = torch.tensor(float("inf"), dtype=pos.dtype, device=pos.device)
     min_acceleration = torch.where(acceleration_valid, acceleration, inf).amin(dim=1)
     max_acceleration = torch.where(acceleration_valid, acceleration, -inf).amax(dim=1)
+    turns = torch.where(kinematics.turn_valid, kinematics.turn, 0.0)
+    heading_change = turns.sum(dim=1).abs()
 
-    moving = velocity_valid & (speed >= thresholds.min_speed)
-    heading = torch.atan2(velocity[..., 1], velocity[..., 0])
-    turn = torch.atan2(
-        torch.sin(heading[:, 1:] - heading[:, :-1]), torch.cos(heading[:, 1:] - heading[:, :-1])
-    )
-    heading_change = torch.where(moving[:, 1:] & moving[:, :-1], turn, 0.0).sum(dim=1).abs()
-
+    moving, heading = kinematics.moving, kinematics.heading
     first_moving = (moving * torch.arange(moving.shape[1], 0, -1, device=pos.device)).argmax(dim=1)
     rows = torch.arange(n, device=pos.device)
     initial_heading = heading[rows, first_moving]

@@ -12,6 +12,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from ._kinematics import motion
 from ._validation import check_dt, check_positions, check_valid, working_dtype
 
 __all__ = [
@@ -265,13 +266,9 @@ def state_components(
     else:
         max_jerk, jerk_valid = zeros, torch.zeros(n, dtype=torch.bool, device=pos.device)
     if steps >= 3:
-        velocity = (pos[:, 1:] - pos[:, :-1]) / dt
-        moving = (valid[:, 1:] & valid[:, :-1]) & (
-            torch.linalg.vector_norm(velocity, dim=-1) >= min_speed
-        )
-        heading = torch.atan2(velocity[..., 1], velocity[..., 0])
-        yaw_rate = _wrap_angle(heading[:, 1:] - heading[:, :-1]) / dt
-        yaw_ok = moving[:, 1:] & moving[:, :-1]
+        kinematics = motion(pos, valid, dt, min_speed)
+        yaw_rate = kinematics.turn / dt
+        yaw_ok = kinematics.turn_valid
         max_yaw_rate = torch.where(yaw_ok, yaw_rate.abs(), 0.0).amax(dim=1)
         yaw_rate_valid = yaw_ok.any(dim=1)
     else:
@@ -312,11 +309,6 @@ def state_complexity(
     """
     components = state_components(pos, dt, valid, smoothing=smoothing, min_speed=min_speed)
     return alpha * components.max_jerk + beta * components.max_yaw_rate
-
-
-def _wrap_angle(angle: Tensor) -> Tensor:
-    """Map angles to $(-\\pi, \\pi]$."""
-    return torch.atan2(torch.sin(angle), torch.cos(angle))
 
 
 def _savitzky_golay(pos: Tensor, valid: Tensor, window: int) -> tuple[Tensor, Tensor]:
