@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from ._kinematics import motion
+from ._kinematics import motion, wrap_angle
 from ._validation import check_dt, check_positions, check_valid, working_dtype
 
 __all__ = ["CategoryThresholds", "StateCategory", "state_category"]
@@ -76,8 +76,9 @@ def state_category(
 
     With $v_t = (c_{t+1} - c_t)/\Delta t$, speed $s_t = \|v_t\|$, longitudinal
     acceleration $a_t = (s_{t+1} - s_t)/\Delta t$, heading $\theta_t$ of the
-    moving steps, total heading change $\Delta\theta = \sum_t \operatorname{wrap}(\theta_{t+1}
-    - \theta_t)$ and lateral offset $\ell = \max_t |(c_t - c_0) \times e_{\theta_0}|$:
+    moving steps, total heading change
+    $\Delta\theta = \sum \operatorname{wrap}(\theta_{t'} - \theta_t)$ over consecutive
+    moving steps $t < t'$ and lateral offset $\ell = \max_t |(c_t - c_0) \times e_{\theta_0}|$:
 
     * ``ABRUPT_DECELERATION`` if $\min_t a_t \le -a_{dec}$;
     * else ``ABRUPT_ACCELERATION`` if $\max_t a_t \ge a_{acc}$;
@@ -107,7 +108,7 @@ def state_category(
     valid = check_valid("valid", valid, (n, steps), pos.device)
     pos = pos.to(working_dtype(pos))
     category = torch.full((n,), int(StateCategory.NORMAL), dtype=torch.long, device=pos.device)
-    if steps < 3:
+    if steps < 3 or n == 0:
         return category
 
     kinematics = motion(pos, valid, dt, thresholds.min_speed)
@@ -116,10 +117,15 @@ def state_category(
     inf = torch.tensor(float("inf"), dtype=pos.dtype, device=pos.device)
     min_acceleration = torch.where(acceleration_valid, acceleration, inf).amin(dim=1)
     max_acceleration = torch.where(acceleration_valid, acceleration, -inf).amax(dim=1)
-    turns = torch.where(kinematics.turn_valid, kinematics.turn, 0.0)
-    heading_change = turns.sum(dim=1).abs()
-
     moving, heading = kinematics.moving, kinematics.heading
+    # turn between consecutive *moving* steps, so a turn made unobserved or while too
+    # slow for a heading still counts
+    step_index = torch.arange(moving.shape[1], device=pos.device).expand_as(moving)
+    last_moving = torch.where(moving, step_index, -1).cummax(dim=1).values
+    previous = torch.cat([last_moving.new_full((n, 1), -1), last_moving[:, :-1]], dim=1)
+    previous_heading = heading.gather(1, previous.clamp(min=0))
+    turns = torch.where(moving & (previous >= 0), wrap_angle(heading - previous_heading), 0.0)
+    heading_change = turns.sum(dim=1).abs()
     first_moving = (moving * torch.arange(moving.shape[1], 0, -1, device=pos.device)).argmax(dim=1)
     rows = torch.arange(n, device=pos.device)
     initial_heading = heading[rows, first_moving]

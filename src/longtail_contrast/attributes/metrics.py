@@ -7,6 +7,7 @@ compute it from is 0, and `state_components` says where that happened.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -56,8 +57,12 @@ def prediction_error(pred: Tensor, gt: Tensor, valid: Tensor | None = None) -> T
     n, _, steps, _ = pred.shape
     if gt.shape != (n, steps, 2):
         raise ValueError(f"gt must be ({n}, {steps}, 2) to match pred, got {tuple(gt.shape)}")
+    if pred.shape[1] == 0:
+        raise ValueError("pred must hold at least one mode (K >= 1), got K = 0")
     valid = check_valid("valid", valid, (n, steps), gt.device)
     dtype = working_dtype(pred)
+    if steps == 0 or n == 0:
+        return gt.new_zeros(n, dtype=dtype)
     step_numbers = torch.arange(1, steps + 1, device=gt.device)
     last = (valid * step_numbers).argmax(dim=1)  # index of the last valid step
     rows = torch.arange(n, device=gt.device)
@@ -169,7 +174,7 @@ def collision_risk(
                 raise ValueError(f"{name} must be {tuple(like.shape)}, got {tuple(velocity.shape)}")
 
     risk = torch.zeros(n, dtype=dtype, device=device)
-    if num_others == 0 or steps == 0:
+    if num_others == 0 or steps == 0 or n == 0:
         return risk
     floor = contact_distance**2
     for start in range(0, n, _TARGET_CHUNK):
@@ -251,8 +256,8 @@ def state_components(
     dt = check_dt(dt)
     n, steps, _ = pos.shape
     valid = check_valid("valid", valid, (n, steps), pos.device)
-    if float(min_speed) < 0:
-        raise ValueError(f"min_speed must be >= 0 m/s, got {min_speed}")
+    if not math.isfinite(float(min_speed)) or float(min_speed) < 0:
+        raise ValueError(f"min_speed must be a finite number >= 0 m/s, got {min_speed}")
     pos = pos.to(working_dtype(pos))
     if smoothing is not None:
         pos, valid = _savitzky_golay(pos, valid, smoothing)
@@ -307,6 +312,9 @@ def state_complexity(
     Tensor
         ``(N,)``; a term that cannot be computed contributes 0.
     """
+    for name, weight in (("alpha", alpha), ("beta", beta)):
+        if not math.isfinite(float(weight)):
+            raise ValueError(f"{name} must be a finite number, got {weight}")
     components = state_components(pos, dt, valid, smoothing=smoothing, min_speed=min_speed)
     return alpha * components.max_jerk + beta * components.max_yaw_rate
 
@@ -318,7 +326,7 @@ def _savitzky_golay(pos: Tensor, valid: Tensor, window: int) -> tuple[Tensor, Te
     if int(window) != window or window < 5 or window % 2 == 0:
         raise ValueError(f"smoothing must be an odd window length >= 5, got {window}")
     n, steps, _ = pos.shape
-    if steps < window:
+    if steps < window or n == 0:
         return pos, torch.zeros_like(valid)
     weights = torch.as_tensor(savgol_coeffs(window, 3), dtype=pos.dtype, device=pos.device)
     signal = (pos * valid.unsqueeze(-1)).permute(0, 2, 1).reshape(n * 2, 1, steps)
