@@ -41,8 +41,22 @@ def check_features(name: str, x: Tensor, shape: str, ndim: int) -> None:
         raise ValueError(f"{name} must be {shape}, got {tuple(x.shape)}")
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating tensor, got {x.dtype}")
-    if not bool(torch.isfinite(x).all()):
+    if not all_finite(x):
         raise ValueError(f"{name} contains NaN or inf")
+
+
+def all_finite(x: Tensor) -> bool:
+    """Whether every entry of the floating tensor ``x`` is finite.
+
+    One sum decides in the common case (NaN and inf propagate through it);
+    only when the sum is not finite, which finite values can also cause by
+    overflowing, is the exact element-wise test run. ``torch.isfinite`` alone
+    costs several passes over the tensor.
+    """
+    total = x.sum(dtype=torch.float64 if x.dtype == torch.float64 else torch.float32)
+    if bool(torch.isfinite(total)):
+        return True
+    return bool(torch.isfinite(x).all())
 
 
 def check_mask(mask: Tensor | None, n: int, device: torch.device) -> Tensor:

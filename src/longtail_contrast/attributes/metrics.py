@@ -25,8 +25,8 @@ __all__ = [
     "state_components",
 ]
 
-# Targets per chunk in collision_risk: keeps every (chunk, A, T) temporary cache-sized.
-_TARGET_CHUNK = 256
+# Targets per chunk in collision_risk: keeps the (chunk, A, T) planes cache-sized.
+_TARGET_CHUNK = 512
 
 
 def prediction_error(pred: Tensor, gt: Tensor, valid: Tensor | None = None) -> Tensor:
@@ -176,27 +176,58 @@ def collision_risk(
     risk = torch.zeros(n, dtype=dtype, device=device)
     if num_others == 0 or steps == 0 or n == 0:
         return risk
+    explicit_velocities = target_vel is not None or others_vel is not None
+    if explicit_velocities and target_vel is None:
+        target_vel, moving = finite_difference_velocity(target_pos, target_valid, dt)
+        target_valid = target_valid & moving
+    if explicit_velocities and others_vel is None:
+        others_vel, moving = finite_difference_velocity(others_pos, others_valid, dt)
+        others_valid = others_valid & moving
     floor = contact_distance**2
     for start in range(0, n, _TARGET_CHUNK):
         rows = slice(start, start + _TARGET_CHUNK)
-        t_pos, t_valid = target_pos[rows], target_valid[rows]
-        o_pos, o_valid = others_pos[rows], others_valid[rows]
-        if target_vel is None:
-            t_vel, t_vel_valid = finite_difference_velocity(t_pos, t_valid, dt)
+        both_valid = target_valid[rows].unsqueeze(1) & others_valid[rows]  # (n, A, T)
+        # x and y planes of Δc: contiguous (n, A, T) tensors keep every pass vectorised
+        dx = others_pos[rows, ..., 0] - target_pos[rows, None, :, 0]
+        dy = others_pos[rows, ..., 1] - target_pos[rows, None, :, 1]
+        if not explicit_velocities:
+            # finite-difference velocities: Δv is the difference of Δc over one step, valid
+            # where both steps are (the forward difference at t = 0, as for the velocities)
+            dvx, dvy = _step_difference(dx), _step_difference(dy)
+            usable = _step_difference_valid(both_valid)
+            scale = 1.0 / dt
         else:
-            t_vel, t_vel_valid = target_vel[rows].to(dtype), t_valid
-        if others_vel is None:
-            o_vel, o_vel_valid = finite_difference_velocity(o_pos, o_valid, dt)
-        else:
-            o_vel, o_vel_valid = others_vel[rows].to(dtype), o_valid
-        relative_position = o_pos - t_pos.unsqueeze(1)  # Δc, (n, A, T, 2)
-        relative_velocity = o_vel - t_vel.unsqueeze(1)  # Δv
-        closing = -(relative_position * relative_velocity).sum(-1)  # -Δc·Δv, (n, A, T)
-        squared_distance = (relative_position * relative_position).sum(-1).clamp(min=floor)
-        usable = (t_valid & t_vel_valid).unsqueeze(1) & o_valid & o_vel_valid
-        inverse_ttc = torch.where(usable, closing.clamp(min=0) / squared_distance, 0.0)
-        risk[rows] = inverse_ttc.flatten(1).amax(dim=1)
+            assert target_vel is not None and others_vel is not None
+            dvx = others_vel[rows, ..., 0].to(dtype) - target_vel[rows, None, :, 0].to(dtype)
+            dvy = others_vel[rows, ..., 1].to(dtype) - target_vel[rows, None, :, 1].to(dtype)
+            usable, scale = both_valid, 1.0
+        inverse_ttc = dx * dvx  # Δc·Δv, accumulated in place
+        inverse_ttc.addcmul_(dy, dvy)
+        squared_distance = dx * dx
+        squared_distance.addcmul_(dy, dy).clamp_(min=floor)
+        inverse_ttc.neg_().clamp_(min=0).div_(squared_distance)  # [-Δc·Δv]+ / max(|Δc|, d)^2
+        inverse_ttc.masked_fill_(~usable, 0.0)
+        risk[rows] = inverse_ttc.flatten(1).amax(dim=1) * scale
     return risk
+
+
+def _step_difference(x: Tensor) -> Tensor:
+    """``x_t - x_{t-1}`` along the last axis, the forward difference at ``t = 0``."""
+    out = torch.empty_like(x)
+    if x.shape[-1] < 2:
+        return out.zero_()
+    torch.sub(x[..., 1:], x[..., :-1], out=out[..., 1:])
+    out[..., 0] = out[..., 1]
+    return out
+
+
+def _step_difference_valid(valid: Tensor) -> Tensor:
+    """Where `_step_difference` is defined: both of its points valid."""
+    out = torch.zeros_like(valid)
+    if valid.shape[-1] >= 2:
+        out[..., 1:] = valid[..., 1:] & valid[..., :-1]
+        out[..., 0] = out[..., 1]
+    return out
 
 
 class StateComponents(NamedTuple):
