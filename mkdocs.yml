@@ -48,5 +48,6 @@ nav:
       - Sampler: components/sampler.md
       - Attributes: components/attributes.md
       - Attribute heads: components/heads.md
+      - Augmentation: components/augment.md
   - Performance: performance.md
   - API reference: api.md

@@ -1,6 +1,7 @@
 """longtail_contrast: long-tail trajectory prediction components from the SAIL paper."""
 
-from . import attributes, distributed
+from . import attributes, augment, distributed
+from .augment import AttributeGuidedAugmenter, AugmentedView, Strategy
 from .clustering import EvolvingFeatureClustering
 from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
@@ -11,16 +12,20 @@ __version__ = "0.1.0"
 
 __all__ = [
     "AMCLLoss",
+    "AttributeGuidedAugmenter",
     "AttributeHeads",
     "AttributeOutput",
+    "AugmentedView",
     "CosineMomentumSchedule",
     "EvolvingFeatureClustering",
     "FDCLLoss",
     "MomentumEncoder",
     "NegativeQueue",
     "PseudoLabelBalancedSampler",
+    "Strategy",
     "__version__",
     "attribute_loss",
     "attributes",
+    "augment",
     "distributed",
 ]

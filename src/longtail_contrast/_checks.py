@@ -59,6 +59,29 @@ def all_finite(x: Tensor) -> bool:
     return bool(torch.isfinite(x).all())
 
 
+def check_positions(name: str, x: Tensor, shape: str, ndim: int) -> None:
+    """A finite floating tensor of rank ``ndim`` whose last dimension is 2 (x, y)."""
+    check_features(name, x, shape, ndim)
+    if x.shape[-1] != 2:
+        raise ValueError(f"{name} must be {shape} with a last dimension of 2, got {tuple(x.shape)}")
+
+
+def check_valid(
+    name: str, valid: Tensor | None, shape: tuple[int, ...], device: torch.device
+) -> Tensor:
+    """A bool mask of ``shape`` (True = valid); ``None`` means everything is valid."""
+    if valid is None:
+        return torch.ones(shape, dtype=torch.bool, device=device)
+    if not isinstance(valid, Tensor) or valid.dtype != torch.bool:
+        got = valid.dtype if isinstance(valid, Tensor) else type(valid).__name__
+        raise TypeError(f"{name} must be a bool tensor of shape {shape}, got {got}")
+    if tuple(valid.shape) != tuple(shape):
+        raise ValueError(f"{name} must be {tuple(shape)}, got {tuple(valid.shape)}")
+    if valid.device != device:
+        raise ValueError(f"{name} must be on {device} like the positions, got {valid.device}")
+    return valid
+
+
 def check_mask(mask: Tensor | None, n: int, device: torch.device) -> Tensor:
     """Return a ``(n,)`` bool validity mask (True = valid); ``None`` means all valid."""
     if mask is None:

@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from .._checks import compute_dtype
 from ._kinematics import motion, wrap_angle
-from ._validation import check_dt, check_positions, check_valid, working_dtype
+from ._validation import check_dt, check_positions, check_valid
 
 __all__ = ["CategoryThresholds", "StateCategory", "state_category"]
 
@@ -106,7 +107,7 @@ def state_category(
     dt = check_dt(dt)
     n, steps, _ = pos.shape
     valid = check_valid("valid", valid, (n, steps), pos.device)
-    pos = pos.to(working_dtype(pos))
+    pos = pos.to(compute_dtype(pos))
     category = torch.full((n,), int(StateCategory.NORMAL), dtype=torch.long, device=pos.device)
     if steps < 3 or n == 0:
         return category

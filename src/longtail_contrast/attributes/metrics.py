@@ -13,8 +13,9 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from .._checks import compute_dtype
 from ._kinematics import motion
-from ._validation import check_dt, check_positions, check_valid, working_dtype
+from ._validation import check_dt, check_positions, check_valid
 
 __all__ = [
     "StateComponents",
@@ -60,7 +61,7 @@ def prediction_error(pred: Tensor, gt: Tensor, valid: Tensor | None = None) -> T
     if pred.shape[1] == 0:
         raise ValueError("pred must hold at least one mode (K >= 1), got K = 0")
     valid = check_valid("valid", valid, (n, steps), gt.device)
-    dtype = working_dtype(pred)
+    dtype = compute_dtype(pred)
     if steps == 0 or n == 0:
         return gt.new_zeros(n, dtype=dtype)
     step_numbers = torch.arange(1, steps + 1, device=gt.device)
@@ -162,7 +163,7 @@ def collision_risk(
     device = target_pos.device
     target_valid = check_valid("target_valid", target_valid, (n, steps), device)
     others_valid = check_valid("others_valid", others_valid, (n, num_others, steps), device)
-    dtype = working_dtype(target_pos)
+    dtype = compute_dtype(target_pos)
     target_pos, others_pos = target_pos.to(dtype), others_pos.to(dtype)
     for name, velocity, like in (
         ("target_vel", target_vel, target_pos),
@@ -289,7 +290,7 @@ def state_components(
     valid = check_valid("valid", valid, (n, steps), pos.device)
     if not math.isfinite(float(min_speed)) or float(min_speed) < 0:
         raise ValueError(f"min_speed must be a finite number >= 0 m/s, got {min_speed}")
-    pos = pos.to(working_dtype(pos))
+    pos = pos.to(compute_dtype(pos))
     if smoothing is not None:
         pos, valid = _savitzky_golay(pos, valid, smoothing)
 
