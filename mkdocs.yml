@@ -49,5 +49,6 @@ nav:
       - Attributes: components/attributes.md
       - Attribute heads: components/heads.md
       - Augmentation: components/augment.md
+      - Metrics and tables: components/metrics.md
   - Performance: performance.md
   - API reference: api.md

@@ -1,6 +1,6 @@
 """longtail_contrast: long-tail trajectory prediction components from the SAIL paper."""
 
-from . import attributes, augment, distributed
+from . import attributes, augment, distributed, metrics
 from .augment import AttributeGuidedAugmenter, AugmentedView, Strategy
 from .clustering import EvolvingFeatureClustering
 from .heads import AttributeHeads, AttributeOutput, attribute_loss
@@ -28,4 +28,5 @@ __all__ = [
     "attributes",
     "augment",
     "distributed",
+    "metrics",
 ]

@@ -1,0 +1,292 @@
+r"""Trajectory-prediction metrics and the paper's long-tail evaluation tables (SAIL §4.1).
+
+Per-sample metrics take predictions ``(N, K, T, 2)``, ground truth ``(N, T, 2)`` and an
+optional validity mask ``(N, T)``; with mode probabilities ``(N, K)`` and ``k`` they keep the
+``k`` most probable modes, as nuScenes' ``MinADEK``/``MinFDEK``/``MissRateTopK`` do. They return
+one value per sample; the table functions average them over the paper's subsets.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+from torch import Tensor
+
+from ._checks import check_choice, check_features, check_positions, check_valid, compute_dtype
+from .attributes.categories import StateCategory
+from .attributes.tails import tail_subsets
+
+__all__ = [
+    "category_table",
+    "format_table",
+    "long_tail_table",
+    "min_ade",
+    "min_fde",
+    "miss_rate",
+    "worst_case_table",
+]
+
+CRITERIA = ("final", "any")
+
+
+def min_ade(
+    pred: Tensor,
+    gt: Tensor,
+    valid: Tensor | None = None,
+    probs: Tensor | None = None,
+    k: int | None = None,
+) -> Tensor:
+    r"""$\text{minADE}_k = \min_{m \le k} \frac{1}{|V|} \sum_{t \in V} \|\hat c^{\,m}_t - c_t\|$.
+
+    Parameters
+    ----------
+    pred : Tensor
+        ``(N, K, T, 2)`` predicted positions.
+    gt : Tensor
+        ``(N, T, 2)`` ground truth.
+    valid : Tensor, optional
+        ``(N, T)`` bool; the average runs over the valid steps $V$.
+    probs : Tensor, optional
+        ``(N, K)`` mode probabilities; needed when ``k < K``.
+    k : int, optional
+        Keep the ``k`` most probable modes (all when omitted).
+
+    Returns
+    -------
+    Tensor
+        ``(N,)`` metres; 0 for a sample without valid steps (exclude it with ``valid.any(1)``).
+    """
+    distances, valid = _distances(pred, gt, valid, probs, k)  # (N, k, T)
+    steps = valid.sum(dim=1).clamp(min=1).unsqueeze(1)
+    ade = (distances * valid.unsqueeze(1)).sum(dim=2) / steps
+    return ade.amin(dim=1)
+
+
+def min_fde(
+    pred: Tensor,
+    gt: Tensor,
+    valid: Tensor | None = None,
+    probs: Tensor | None = None,
+    k: int | None = None,
+) -> Tensor:
+    r"""$\text{minFDE}_k = \min_{m \le k} \|\hat c^{\,m}_{t^*} - c_{t^*}\|$.
+
+    $t^*$ is the last valid step of each sample. Parameters and returns as in `min_ade`.
+    """
+    distances, valid = _distances(pred, gt, valid, probs, k)
+    last = (valid * torch.arange(1, valid.shape[1] + 1, device=valid.device)).argmax(dim=1)
+    final = distances.gather(2, last.view(-1, 1, 1).expand(-1, distances.shape[1], 1)).squeeze(2)
+    return torch.where(valid.any(dim=1), final.amin(dim=1), 0.0)
+
+
+def miss_rate(
+    pred: Tensor,
+    gt: Tensor,
+    valid: Tensor | None = None,
+    probs: Tensor | None = None,
+    k: int | None = None,
+    threshold: float = 2.0,
+    criterion: str = "final",
+) -> Tensor:
+    """Per-sample misses: every kept mode is farther than ``threshold`` metres.
+
+    Parameters
+    ----------
+    pred, gt, valid, probs, k
+        As in `min_ade`.
+    threshold : float
+        Metres (2 m, the nuScenes and Argoverse convention).
+    criterion : {"final", "any"}
+        ``"final"``: a mode misses when its final displacement exceeds the threshold
+        (Argoverse, the paper's MR). ``"any"``: when its largest displacement over the
+        valid steps does (nuScenes' ``MissRateTopK``).
+
+    Returns
+    -------
+    Tensor
+        ``(N,)`` float 1.0 for a miss, 0.0 otherwise (a sample without valid steps: 0);
+        its mean is the miss rate.
+    """
+    check_choice("criterion", criterion, CRITERIA)
+    distances, valid = _distances(pred, gt, valid, probs, k)
+    if criterion == "final":
+        last = (valid * torch.arange(1, valid.shape[1] + 1, device=valid.device)).argmax(dim=1)
+        mode_error = distances.gather(
+            2, last.view(-1, 1, 1).expand(-1, distances.shape[1], 1)
+        ).squeeze(2)
+    else:
+        mode_error = torch.where(valid.unsqueeze(1), distances, 0.0).amax(dim=2)
+    missed = (mode_error > threshold).all(dim=1) & valid.any(dim=1)
+    return missed.to(distances.dtype)
+
+
+def _distances(
+    pred: Tensor, gt: Tensor, valid: Tensor | None, probs: Tensor | None, k: int | None
+) -> tuple[Tensor, Tensor]:
+    """Pointwise distances ``(N, k, T)`` of the kept modes, and the ``(N, T)`` mask."""
+    check_positions("pred", pred, "(N, K, T, 2)", 4)
+    check_positions("gt", gt, "(N, T, 2)", 3)
+    n, modes, steps, _ = pred.shape
+    if gt.shape != (n, steps, 2):
+        raise ValueError(f"gt must be ({n}, {steps}, 2) to match pred, got {tuple(gt.shape)}")
+    if modes == 0:
+        raise ValueError("pred must hold at least one mode (K >= 1)")
+    valid = check_valid("valid", valid, (n, steps), gt.device)
+    dtype = compute_dtype(pred)
+    if k is not None:
+        k = int(k)
+        if not 1 <= k <= modes:
+            raise ValueError(f"k must lie in [1, {modes}], got {k}")
+    if k is not None and k < modes:
+        if probs is None:
+            raise ValueError("probs (N, K) are needed to keep the k most probable modes")
+        check_features("probs", probs, "(N, K)", 2)
+        if probs.shape != (n, modes):
+            raise ValueError(f"probs must be ({n}, {modes}), got {tuple(probs.shape)}")
+        top = probs.topk(k, dim=1).indices  # most probable first
+        pred = pred.gather(1, top.view(n, k, 1, 1).expand(n, k, steps, 2))
+    difference = pred.to(dtype) - gt.to(dtype).unsqueeze(1)
+    return torch.linalg.vector_norm(difference, dim=-1), valid
+
+
+def long_tail_table(
+    metrics: Mapping[str, Tensor],
+    rank_by: Tensor,
+    percents: Sequence[float] = (1, 2, 3, 4, 5),
+    valid: Tensor | None = None,
+) -> dict[str, dict[str, float]]:
+    """Mean of each per-sample metric over Top 1–5 % / Rest / All by ``rank_by``.
+
+    Parameters
+    ----------
+    metrics : Mapping[str, Tensor]
+        Name → ``(N,)`` per-sample values (e.g. ``{"minADE": ..., "minFDE": ...}``).
+    rank_by : Tensor
+        ``(N,)`` the value that defines the tails (a baseline's minFDE, ``y_r``, ...).
+    percents : Sequence[float]
+        Tail sizes in percent.
+    valid : Tensor, optional
+        ``(N,)`` bool; samples to evaluate.
+
+    Returns
+    -------
+    dict[str, dict[str, float]]
+        ``table[subset][metric]``, subsets in the paper's column order, each with
+        ``"count"``, the subset's size (an empty subset has only the count).
+    """
+    subsets = tail_subsets(rank_by, percents, valid)
+    return {name: _means(metrics, mask) for name, mask in subsets.items()}
+
+
+def category_table(
+    metrics: Mapping[str, Tensor], categories: Tensor, valid: Tensor | None = None
+) -> dict[str, dict[str, float]]:
+    """Mean of each per-sample metric per `StateCategory` (the paper's Table 4).
+
+    Parameters
+    ----------
+    metrics : Mapping[str, Tensor]
+        Name → ``(N,)`` per-sample values.
+    categories : Tensor
+        ``(N,)`` int64 `StateCategory` values (`state_category`).
+    valid : Tensor, optional
+        ``(N,)`` bool.
+
+    Returns
+    -------
+    dict[str, dict[str, float]]
+        ``table[category name][metric]`` plus ``"count"``; categories without samples
+        are left out.
+    """
+    valid = check_valid("valid", valid, tuple(categories.shape), categories.device)
+    table = {}
+    for category in StateCategory:
+        mask = valid & (categories == int(category))
+        if bool(mask.any()):
+            table[category.name.replace("_", " ").title()] = _means(metrics, mask)
+    return table
+
+
+def worst_case_table(
+    per_model: Mapping[str, Mapping[str, Tensor]],
+    rank_metric: str = "minFDE",
+    percents: Sequence[float] = (1, 2, 3, 4, 5),
+    valid: Tensor | None = None,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """The model-agnostic worst-case protocol: each model ranked by its own ``rank_metric``.
+
+    Parameters
+    ----------
+    per_model : Mapping[str, Mapping[str, Tensor]]
+        Model name → its per-sample metrics (each ``(N,)``), which must include ``rank_metric``.
+    rank_metric : str
+        The metric each model's own tails are taken by.
+    percents, valid
+        As in `long_tail_table`.
+
+    Returns
+    -------
+    dict[str, dict[str, dict[str, float]]]
+        ``table[model][subset][metric]``.
+    """
+    table = {}
+    for model, metrics in per_model.items():
+        if rank_metric not in metrics:
+            raise ValueError(f"model {model!r} has no {rank_metric!r} to rank its samples by")
+        table[model] = long_tail_table(metrics, metrics[rank_metric], percents, valid)
+    return table
+
+
+def format_table(
+    rows: Mapping[str, Mapping[str, Mapping[str, float]]],
+    metrics: Sequence[str] = ("minADE", "minFDE"),
+    precision: int = 2,
+) -> str:
+    """A Markdown table in the paper's layout: one row per model, cells ``"ADE/FDE"``.
+
+    Parameters
+    ----------
+    rows : Mapping[str, Mapping[str, Mapping[str, float]]]
+        Row name (a model) → a table of `long_tail_table` or `category_table`.
+    metrics : Sequence[str]
+        The metrics joined by ``/`` in each cell.
+    precision : int
+        Decimals.
+
+    Returns
+    -------
+    str
+        The Markdown table, columns in the order of the first row's table; ``-`` where a
+        subset is empty or missing.
+    """
+    if not rows:
+        raise ValueError("rows must hold at least one table")
+    columns = list(next(iter(rows.values())).keys())
+    lines = [
+        "| Model | " + " | ".join(columns) + " |",
+        "| --- | " + " | ".join("---" for _ in columns) + " |",
+    ]
+    for name, table in rows.items():
+        cells = [
+            "/".join(f"{table[column][metric]:.{precision}f}" for metric in metrics)
+            if column in table and all(metric in table[column] for metric in metrics)
+            else "-"
+            for column in columns
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
+    """Means over ``mask`` and its ``"count"``; an empty subset has only the count."""
+    count = int(mask.sum())
+    row: dict[str, float] = {}
+    for name, values in metrics.items():
+        check_features(name, values, "(N,)", 1)
+        if values.shape != mask.shape:
+            raise ValueError(f"{name} must be {tuple(mask.shape)}, got {tuple(values.shape)}")
+        if count:
+            row[name] = float(values[mask].double().mean())
+    row["count"] = float(count)
+    return row
