@@ -7,15 +7,18 @@ makes two jittered views of each, and trains an MLP encoder with
 
 * AMCL between the online encoder's view and the momentum encoder's other view,
   with the cosine momentum schedule, and
-* FDCL between the two views, with the motion pattern standing in for the EFC
-  pseudo-labels (EFC itself is a later component).
+* FDCL between the two views, on pseudo-labels from EFC: a memory bank of the
+  embeddings, clustered by k-means after a warm-up and every few epochs (the
+  true patterns are only used to score the result).
 
-It prints the epoch-mean losses and a nearest-centroid accuracy of the embedding
-per pattern before and after training. FDCL falls; AMCL is measured
+It prints the epoch-mean losses, the agreement (ARI) of the pseudo-labels with
+the true patterns at each re-clustering, and a nearest-centroid accuracy of the
+embedding per pattern before and after training. FDCL falls; AMCL is measured
 against the hardest keys of a moving queue, which get harder as the embedding
 groups the patterns, so its value can rise late in training.
 
-Run: ``bash scripts/demo.sh`` (``--epochs``, ``--samples``, ``--seed`` are optional).
+Run: ``bash scripts/demo.sh`` (``--epochs``, ``--warmup``, ``--samples``, ``--seed`` are
+optional).
 """
 
 from __future__ import annotations
@@ -25,10 +28,17 @@ import math
 
 import torch
 import torch.nn.functional as F
+from sklearn.metrics import adjusted_rand_score
 from torch import Tensor, nn
 from tqdm import tqdm
 
-from longtail_contrast import AMCLLoss, CosineMomentumSchedule, FDCLLoss, MomentumEncoder
+from longtail_contrast import (
+    AMCLLoss,
+    CosineMomentumSchedule,
+    EvolvingFeatureClustering,
+    FDCLLoss,
+    MomentumEncoder,
+)
 
 PATTERNS = ("lane keeping", "hard braking", "lane change", "sharp turn", "hard acceleration")
 FREQUENCIES = (0.70, 0.12, 0.09, 0.06, 0.03)
@@ -91,6 +101,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--fdcl-weight", type=float, default=0.1, help="lambda_3 (paper: 0.1)")
+    parser.add_argument("--warmup", type=int, default=2, help="epochs before EFC clusters")
     args = parser.parse_args()
     torch.manual_seed(args.seed)
     generator = torch.Generator().manual_seed(args.seed)
@@ -109,6 +120,8 @@ def main() -> None:
     key_encoder = MomentumEncoder(encoder, schedule)
     amcl = AMCLLoss(dim=32, queue_size=1024, num_negatives=128)
     fdcl = FDCLLoss()
+    efc = EvolvingFeatureClustering(args.samples, 32, num_clusters=len(PATTERNS),
+                                    warmup_epochs=args.warmup, every=2)  # fmt: skip
     optimizer = torch.optim.Adam(encoder.parameters(), lr=1e-3)
     steps_per_epoch = math.ceil(args.samples / args.batch_size)
     lr_schedule = torch.optim.lr_scheduler.CosineAnnealingLR(
@@ -130,7 +143,9 @@ def main() -> None:
             query_a, query_b = encoder(view_a), encoder(view_b)
             key_b = key_encoder(view_b)
             loss_amcl = amcl(query_a, key_b, indices=batch)
-            loss_fdcl = fdcl(torch.stack([query_a, query_b], dim=1), labels[batch])
+            efc.update(query_a.detach(), batch)
+            pseudo_labels = efc.labels(batch)  # -1 until the first clustering
+            loss_fdcl = fdcl(torch.stack([query_a, query_b], dim=1), pseudo_labels)
             loss = loss_amcl + args.fdcl_weight * loss_fdcl
             optimizer.zero_grad()
             loss.backward()
@@ -141,10 +156,13 @@ def main() -> None:
             totals["fdcl"] += loss_fdcl.item()
         amcl_mean = totals["amcl"] / steps_per_epoch
         fdcl_mean = totals["fdcl"] / steps_per_epoch
+        clustered = efc.step(epoch + 1)
+        agreement = adjusted_rand_score(labels, efc.labels(torch.arange(args.samples)))
         print(
             f"epoch {epoch + 1:2d}  AMCL {amcl_mean:.4f}  FDCL {fdcl_mean:.4f}  "
             f"total {amcl_mean + args.fdcl_weight * fdcl_mean:.4f}  "
             f"momentum {key_encoder.schedule(epoch + 1):.4f}"
+            + (f"  EFC re-clustered: ARI vs patterns {agreement:.3f}" if clustered else "")
         )
     with torch.no_grad():
         after = nearest_centroid_accuracy(encoder(standardise(trajectories)), labels)
