@@ -16,51 +16,22 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
-import numpy as np
 import torch
 
 from longtail_contrast.attributes import collision_risk, prediction_error, state_complexity
 
-OBSERVED, FUTURE, FRAME_STEP, DT = 8, 12, 10, 0.4
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+from examples.sail.eth_ucy import DT, FUTURE, read_windows
+
 DEFAULT_SCENE = Path(__file__).resolve().parents[3] / "shared/data/eth_ucy/eth/test/biwi_eth.txt"
-
-
-def windows(path: Path) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Target tracks ``(N, T, 2)``, neighbour tracks ``(N, A, T, 2)`` and their validity."""
-    rows = np.loadtxt(path)
-    frames = np.unique(rows[:, 0])
-    length = OBSERVED + FUTURE
-    position = {(f, p): (x, y) for f, p, x, y in rows}
-    people_at = {f: rows[rows[:, 0] == f, 1] for f in frames}
-    targets, neighbours, neighbour_valid = [], [], []
-    for start in frames:
-        window = start + FRAME_STEP * np.arange(length)
-        present = set(people_at[start])
-        for frame in window[1:]:
-            present &= set(people_at.get(frame, ()))
-        others = sorted(set().union(*(people_at.get(f, ()) for f in window)))
-        for person in sorted(present):
-            targets.append([position[(f, person)] for f in window])
-            track = [
-                [position.get((f, o), (0.0, 0.0)) for f in window] for o in others if o != person
-            ]
-            seen = [[(f, o) in position for f in window] for o in others if o != person]
-            neighbours.append(track)
-            neighbour_valid.append(seen)
-    width = max(len(n) for n in neighbours)
-    pos = torch.zeros(len(targets), width, length, 2)
-    valid = torch.zeros(len(targets), width, length, dtype=torch.bool)
-    for i, (track, seen) in enumerate(zip(neighbours, neighbour_valid, strict=True)):
-        if track:
-            pos[i, : len(track)] = torch.tensor(track)
-            valid[i, : len(seen)] = torch.tensor(seen)
-    return torch.tensor(targets, dtype=torch.float32), pos, valid
 
 
 def main() -> None:
     scene = Path(sys.argv[1]) if len(sys.argv) > 1 else DEFAULT_SCENE
-    target, others, others_valid = windows(scene)
-    observed, future = target[:, :OBSERVED], target[:, OBSERVED:]
+    windows = read_windows(scene)
+    observed, future = windows.history, windows.future
+    target = torch.cat([observed, future], dim=1)
+    others, others_valid = windows.neighbours, windows.neighbours_valid
     velocity = (observed[:, -1] - observed[:, -2]) / DT
     steps = torch.arange(1, FUTURE + 1).view(1, FUTURE, 1) * DT
     constant_velocity = (observed[:, -1:] + velocity.unsqueeze(1) * steps).unsqueeze(1)

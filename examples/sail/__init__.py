@@ -1,0 +1,1 @@
+"""The reference SAIL predictor: data sources, model and entry points (work in progress)."""

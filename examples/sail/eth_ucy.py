@@ -1,0 +1,196 @@
+"""ETH/UCY pedestrian windows in the standard leave-one-scene-out layout.
+
+The layout is ``ROOT/SCENE/{train,val,test}/*.txt`` with tab-separated rows
+``frame ped_id x y`` (metres, world frame), annotated every 10 frames = 0.4 s.
+A window is 8 observed + 12 future annotation steps (3.2 s + 4.8 s); every
+pedestrian present at all 20 steps of a window is a target (Social-GAN's
+rule), and every other pedestrian seen at any of its steps is a neighbour.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor
+
+__all__ = ["DT", "FUTURE", "OBSERVED", "SCENES", "SPLITS", "EthUcySource", "TrajectoryWindows"]
+
+OBSERVED, FUTURE, DT = 8, 12, 0.4
+SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+SPLITS = ("train", "val", "test")
+
+
+@dataclass(frozen=True)
+class TrajectoryWindows:
+    """A batch of target windows with their neighbours; positions in metres.
+
+    Attributes
+    ----------
+    history : Tensor
+        ``(N, 8, 2)`` observed positions of the targets.
+    future : Tensor
+        ``(N, 12, 2)`` future positions.
+    neighbours : Tensor
+        ``(N, A, 20, 2)`` positions of up to ``A`` neighbours over the whole window
+        (zeros where absent).
+    neighbours_valid : Tensor
+        ``(N, A, 20)`` bool, True where a neighbour is annotated.
+    start_frame : Tensor
+        ``(N,)`` int64 first frame of each window.
+    agent_id : Tensor
+        ``(N,)`` int64 pedestrian id of each target.
+    source : tuple[str, ...]
+        File name of each window.
+    """
+
+    history: Tensor
+    future: Tensor
+    neighbours: Tensor
+    neighbours_valid: Tensor
+    start_frame: Tensor
+    agent_id: Tensor
+    source: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return self.history.shape[0]
+
+    def to_agent_frame(self) -> TrajectoryWindows:
+        """The same windows in each target's frame: origin at its current (last observed)
+        position, heading along +x (the direction of its last observed step; a target that
+        did not move keeps the world orientation)."""
+        origin = self.history[:, -1]
+        step = self.history[:, -1] - self.history[:, -2]
+        moving = torch.linalg.vector_norm(step, dim=-1) > 1e-6
+        heading = torch.where(moving, torch.atan2(step[:, 1], step[:, 0]), 0.0)
+        cos, sin = torch.cos(heading), torch.sin(heading)
+        rotation = torch.stack([torch.stack([cos, sin], -1), torch.stack([-sin, cos], -1)], -2)
+
+        def transform(points: Tensor, batch_dims: int) -> Tensor:
+            shape = (points.shape[0],) + (1,) * batch_dims + (2,)
+            local = points - origin.view(shape)
+            return torch.einsum("n...j,nij->n...i", local, rotation)
+
+        neighbours = transform(self.neighbours, 2) * self.neighbours_valid.unsqueeze(-1)
+        return TrajectoryWindows(
+            transform(self.history, 1),
+            transform(self.future, 1),
+            neighbours,
+            self.neighbours_valid,
+            self.start_frame,
+            self.agent_id,
+            self.source,
+        )
+
+
+class EthUcySource:
+    """The windows of one leave-one-scene-out split.
+
+    Parameters
+    ----------
+    root : str or Path
+        The folder holding ``eth/``, ``hotel/``, ``univ/``, ``zara1/``, ``zara2/``.
+    scene : str
+        The left-out scene whose split to read (one of `SCENES`).
+    split : str
+        ``"train"``, ``"val"`` or ``"test"``.
+
+    Examples
+    --------
+    >>> source = EthUcySource("path/to/eth_ucy", "eth", "test")  # doctest: +SKIP
+    >>> windows = source.windows().to_agent_frame()  # doctest: +SKIP
+    """
+
+    def __init__(self, root: str | Path, scene: str, split: str) -> None:
+        if scene not in SCENES:
+            raise ValueError(f"scene must be one of {SCENES}, got {scene!r}")
+        if split not in SPLITS:
+            raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+        self.folder = Path(root) / scene / split
+        if not self.folder.is_dir():
+            raise FileNotFoundError(f"no ETH/UCY split folder at {self.folder}")
+        self.files = sorted(self.folder.glob("*.txt"))
+        if not self.files:
+            raise FileNotFoundError(f"no .txt files in {self.folder}")
+
+    def windows(self) -> TrajectoryWindows:
+        """Every target window of every file of the split, in world coordinates."""
+        parts = [read_windows(path) for path in self.files]
+        width = max(part.neighbours.shape[1] for part in parts)
+        return TrajectoryWindows(
+            torch.cat([part.history for part in parts]),
+            torch.cat([part.future for part in parts]),
+            torch.cat([_pad_neighbours(part.neighbours, width) for part in parts]),
+            torch.cat([_pad_neighbours(part.neighbours_valid, width) for part in parts]),
+            torch.cat([part.start_frame for part in parts]),
+            torch.cat([part.agent_id for part in parts]),
+            sum((part.source for part in parts), ()),
+        )
+
+
+def read_windows(path: str | Path) -> TrajectoryWindows:
+    """The target windows of one ETH/UCY text file (see the module docstring)."""
+    path = Path(path)
+    rows = np.loadtxt(path, ndmin=2)
+    if rows.shape[1] != 4:
+        raise ValueError(f"{path} must have 4 columns (frame, ped_id, x, y), got {rows.shape[1]}")
+    frames = np.unique(rows[:, 0])
+    steps = Counter(np.diff(frames).tolist())
+    frame_step = min(steps, key=lambda step: (-steps[step], step)) if steps else 1.0
+    index_of = {frame: i for i, frame in enumerate(frames)}
+    people = np.unique(rows[:, 1])
+    person_index = {person: i for i, person in enumerate(people)}
+    # dense (frame, person) grid of positions and presence
+    grid = np.zeros((len(frames), len(people), 2), dtype=np.float32)
+    present = np.zeros((len(frames), len(people)), dtype=bool)
+    for frame, person, x, y in rows:
+        grid[index_of[frame], person_index[person]] = (x, y)
+        present[index_of[frame], person_index[person]] = True
+
+    length = OBSERVED + FUTURE
+    histories, futures, others, others_valid, starts, ids = [], [], [], [], [], []
+    for start in frames:
+        wanted = start + frame_step * np.arange(length)
+        if not all(frame in index_of for frame in wanted):
+            continue
+        rows_in_window = [index_of[frame] for frame in wanted]
+        window_present = present[rows_in_window]  # (20, P)
+        targets = np.flatnonzero(window_present.all(axis=0))
+        seen = np.flatnonzero(window_present.any(axis=0))
+        for target in targets:
+            track = grid[rows_in_window, target]
+            neighbours = [p for p in seen if p != target]
+            histories.append(track[:OBSERVED])
+            futures.append(track[OBSERVED:])
+            others.append(grid[rows_in_window][:, neighbours].transpose(1, 0, 2))
+            others_valid.append(window_present[:, neighbours].T)
+            starts.append(int(start))
+            ids.append(int(people[target]))
+    width = max((len(valid) for valid in others_valid), default=0)
+    count = len(histories)
+    neighbours = np.zeros((count, width, length, 2), dtype=np.float32)
+    neighbours_valid = np.zeros((count, width, length), dtype=bool)
+    for i, (track, valid) in enumerate(zip(others, others_valid, strict=True)):
+        neighbours[i, : len(valid)] = track
+        neighbours_valid[i, : len(valid)] = valid
+    return TrajectoryWindows(
+        torch.from_numpy(np.array(histories, dtype=np.float32).reshape(count, OBSERVED, 2)),
+        torch.from_numpy(np.array(futures, dtype=np.float32).reshape(count, FUTURE, 2)),
+        torch.from_numpy(neighbours * neighbours_valid[..., None]),
+        torch.from_numpy(neighbours_valid),
+        torch.tensor(starts, dtype=torch.long),
+        torch.tensor(ids, dtype=torch.long),
+        (path.name,) * count,
+    )
+
+
+def _pad_neighbours(tensor: Tensor, width: int) -> Tensor:
+    """Pad the neighbour axis (dim 1) with zeros / False up to ``width``."""
+    missing = width - tensor.shape[1]
+    if missing == 0:
+        return tensor
+    padding = torch.zeros((tensor.shape[0], missing, *tensor.shape[2:]), dtype=tensor.dtype)
+    return torch.cat([tensor, padding], dim=1)

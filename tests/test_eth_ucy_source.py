@@ -1,0 +1,109 @@
+"""EthUcySource on a tiny text fixture written here (and a smoke test on the shared copy)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+
+from examples.sail.eth_ucy import FUTURE, OBSERVED, EthUcySource, read_windows
+
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "eth_ucy"
+
+
+def write_fixture(folder: Path) -> Path:
+    """Ped 1 walks +x for 25 steps, ped 2 walks +y for 20, ped 3 appears at frames 50-100."""
+    lines = []
+    for step in range(25):
+        frame = 10 * step
+        lines.append(f"{frame}\t1.0\t{0.5 * step}\t0.0")
+        if step < 20:
+            lines.append(f"{frame}\t2.0\t3.0\t{0.4 * step}")
+        if 5 <= step <= 10:
+            lines.append(f"{frame}\t3.0\t-1.0\t-1.0")
+    folder.mkdir(parents=True)
+    path = folder / "tiny.txt"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_every_fully_observed_pedestrian_window_is_a_target(tmp_path: Path) -> None:
+    windows = read_windows(write_fixture(tmp_path / "eth" / "test"))
+    # ped 1: starts 0..50 (6 windows of 20 steps in 25); ped 2: start 0 only; ped 3: never
+    pairs = sorted(zip(windows.agent_id.tolist(), windows.start_frame.tolist(), strict=True))
+    assert pairs == [(1, 0), (1, 10), (1, 20), (1, 30), (1, 40), (1, 50), (2, 0)]
+    assert windows.history.shape == (7, OBSERVED, 2)
+    assert windows.future.shape == (7, FUTURE, 2)
+
+
+def test_history_and_future_are_the_annotated_positions(tmp_path: Path) -> None:
+    windows = read_windows(write_fixture(tmp_path / "eth" / "test"))
+    pairs = list(zip(windows.agent_id.tolist(), windows.start_frame.tolist(), strict=True))
+    row = pairs.index((1, 20))
+    expected = torch.tensor([[0.5 * step, 0.0] for step in range(2, 22)])
+    torch.testing.assert_close(windows.history[row], expected[:OBSERVED])
+    torch.testing.assert_close(windows.future[row], expected[OBSERVED:])
+
+
+def test_neighbours_are_everyone_else_seen_in_the_window_with_masks(tmp_path: Path) -> None:
+    windows = read_windows(write_fixture(tmp_path / "eth" / "test"))
+    row = windows.agent_id.tolist().index(2)  # ped 2's only window, frames 0..190
+    valid = windows.neighbours_valid[row]
+    seen = valid.any(dim=1)
+    assert int(seen.sum()) == 2  # ped 1 (always) and ped 3 (frames 50..100)
+    counts = sorted(valid[seen].sum(dim=1).tolist())
+    assert counts == [6, 20]
+    assert (windows.neighbours[row][~valid] == 0).all()  # padding is zeros
+
+
+def test_agent_frame_puts_the_current_position_at_the_origin_heading_along_x(
+    tmp_path: Path,
+) -> None:
+    windows = read_windows(write_fixture(tmp_path / "eth" / "test")).to_agent_frame()
+    row = windows.agent_id.tolist().index(2)  # ped 2 walks along +y in the world
+    assert torch.allclose(windows.history[row, -1], torch.zeros(2), atol=1e-6)
+    step = windows.history[row, -1] - windows.history[row, -2]
+    assert step[0] > 0 and abs(float(step[1])) < 1e-6
+    assert math.isclose(float(windows.future[row, 0, 0]), 0.4, rel_tol=1e-5)
+    # distances between agents are preserved by the change of frame
+    world = read_windows(tmp_path / "eth" / "test" / "tiny.txt")
+    valid = world.neighbours_valid[row]
+    gap_world = torch.linalg.vector_norm(
+        world.neighbours[row] - torch.cat([world.history[row], world.future[row]]), dim=-1
+    )
+    gap_local = torch.linalg.vector_norm(
+        windows.neighbours[row] - torch.cat([windows.history[row], windows.future[row]]), dim=-1
+    )
+    torch.testing.assert_close(gap_world[valid], gap_local[valid], atol=1e-5, rtol=1e-5)
+
+
+def test_source_reads_every_file_of_a_split(tmp_path: Path) -> None:
+    write_fixture(tmp_path / "hotel" / "val")
+    windows = EthUcySource(tmp_path, "hotel", "val").windows()
+    assert len(windows) == 7 and set(windows.source) == {"tiny.txt"}
+
+
+@pytest.mark.parametrize(
+    ("scene", "split", "error"),
+    [
+        ("mars", "test", ValueError),
+        ("eth", "dev", ValueError),
+        ("zara1", "train", FileNotFoundError),
+    ],
+)
+def test_bad_scene_split_or_missing_folder_raise(
+    tmp_path: Path, scene: str, split: str, error: type[Exception]
+) -> None:
+    with pytest.raises(error):
+        EthUcySource(tmp_path, scene, split)
+
+
+@pytest.mark.skipif(
+    not SHARED.is_dir(), reason="the shared ETH/UCY copy is not next to the checkout"
+)
+def test_the_shared_eth_test_split_loads() -> None:
+    windows = EthUcySource(SHARED, "eth", "test").windows()
+    assert len(windows) > 100
+    assert torch.isfinite(windows.history).all() and torch.isfinite(windows.future).all()
