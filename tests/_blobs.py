@@ -70,3 +70,16 @@ def make_blobs(
 def ari(a: Tensor, b: Tensor) -> float:
     """Adjusted Rand Index between two labelings of the same samples."""
     return float(adjusted_rand_score(a.cpu().numpy(), b.cpu().numpy()))
+
+
+# every persistent buffer of EvolvingFeatureClustering (its whole state)
+EFC_BUFFERS = (
+    "bank",
+    "seen",
+    "assignments",
+    "centroids",
+    "centroid_valid",
+    "stability_history",
+    "cluster_epochs",
+    "last_epoch",
+)

@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+from _blobs import EFC_BUFFERS
 
 WORLD_SIZE = 2
 COLLECTIVE_TIMEOUT_S = 60
@@ -213,16 +214,6 @@ EFC_CENTERS = torch.tensor(
 EFC_CALL_INDICES = (
     (list(range(0, 14)), list(range(24, 34))),
     (list(range(14, 24)), [20, 21, 22, 23, 34, 35, 36, 37, 38, 39, 35]),
-)
-EFC_BUFFERS = (
-    "bank",
-    "seen",
-    "assignments",
-    "centroids",
-    "centroid_valid",
-    "stability_history",
-    "cluster_epochs",
-    "last_epoch",
 )
 
 

@@ -7,6 +7,7 @@ from itertools import pairwise
 
 import pytest
 import torch
+from _blobs import EFC_BUFFERS as BUFFERS
 from _blobs import LONG_TAILED_SIZES, ari, make_blobs
 from hypothesis import given
 from hypothesis import strategies as st
@@ -15,16 +16,6 @@ from torch import Tensor
 from longtail_contrast import EvolvingFeatureClustering
 
 BACKENDS = ("faiss", "torch")
-BUFFERS = (
-    "bank",
-    "seen",
-    "assignments",
-    "centroids",
-    "centroid_valid",
-    "stability_history",
-    "cluster_epochs",
-    "last_epoch",
-)
 EQUAL_SIZES = (200, 200, 200, 200, 200)
 
 
