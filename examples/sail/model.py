@@ -1,0 +1,477 @@
+r"""The reference SAIL trajectory predictor (SAIL §3.5, §3.6 and §3.8; DESIGN §5).
+
+Pipeline, all in the target's agent frame (origin at its current position, heading along +x):
+
+1. `AgentEncoder` (shared by the target and its neighbours): per-step features
+   ``[x, y, dx, dy, valid]`` → linear embedding + learned time embedding → Transformer encoder
+   (``encoder_layers``) → GRU → last hidden state, $F_a = \{F_{target}, F_{neighbors}\}$.
+2. `LaneGraphEncoder` (optional; ETH/UCY has no map): a ``gat_layers``-layer graph attention
+   network over lane polyline nodes and their adjacency, $F_m$.
+3. `SceneInteractor`: $K$ modal queries $H_{mode}$ (learned queries plus a projection of
+   $F_{target}$) attend over $[F_a, F_m] + F_p$ with ``heads``-head attention, where $F_p$
+   is an MLP of each token's current position → $F_{context}$ ``(N, K, D)``.
+4. `longtail_contrast.AttributeHeads` → $F_{fused}$ (or $F_{fused} = F_{context}$).
+5. GRU decoder: $h_0 = F_{fused, k}$, inputs the learnable step queries $z_t$,
+   $h_t = \mathrm{GRU}(h_{t-1}, z_t)$; $\phi_{MLP}(h_t, h_0)$ → Laplace location and scale per
+   step, an MLP of $h_0$ → the mode logit.
+
+Only the observed part of the neighbour tracks (the first ``history_steps`` steps) is ever an
+input; a longer ``neighbours`` tensor (e.g. ETH/UCY's whole 20-step window) is cut to it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+from torch import Tensor, nn
+from torch.nn import functional as F
+
+from longtail_contrast import AttributeHeads
+
+__all__ = [
+    "AgentEncoder",
+    "LaneGraph",
+    "LaneGraphEncoder",
+    "SAILConfig",
+    "SAILOutput",
+    "SAILPredictor",
+    "SceneInteractor",
+]
+
+_SCALE_FLOOR = 1e-3
+
+
+@dataclass(frozen=True)
+class SAILConfig:
+    """Hyper-parameters of `SAILPredictor`; the defaults are the paper's for ETH/UCY.
+
+    ``num_modes`` is 20 for ETH/UCY and 25 for nuScenes. ``lane_features`` is the width of a
+    lane node's features, whose first two entries must be its ``(x, y)`` in the agent frame.
+    """
+
+    dim: int = 32
+    num_modes: int = 20
+    history_steps: int = 8
+    future_steps: int = 12
+    encoder_layers: int = 3
+    gat_layers: int = 2
+    heads: int = 4
+    dropout: float = 0.0
+    use_attribute_heads: bool = True
+    lane_features: int = 4
+
+    def __post_init__(self) -> None:
+        for name in (
+            "dim",
+            "num_modes",
+            "history_steps",
+            "future_steps",
+            "encoder_layers",
+            "gat_layers",
+            "heads",
+            "lane_features",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.history_steps < 2:
+            raise ValueError(f"history_steps must be >= 2, got {self.history_steps}")
+        if self.dim % self.heads != 0:
+            raise ValueError(f"heads must divide dim, got dim={self.dim}, heads={self.heads}")
+        if self.lane_features < 2:
+            raise ValueError(f"lane_features must be >= 2 (x, y first), got {self.lane_features}")
+        if not 0.0 <= float(self.dropout) < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+
+
+class LaneGraph(NamedTuple):
+    """A lane graph per target, in its agent frame.
+
+    Attributes
+    ----------
+    nodes : Tensor
+        ``(N, L, lane_features)`` node features; ``nodes[..., :2]`` is the node's ``(x, y)``.
+    adjacency : Tensor, optional
+        ``(N, L, L)`` bool, True where node ``i`` may attend to node ``j`` (self loops are
+        always added). ``None`` means a dense graph.
+    valid : Tensor, optional
+        ``(N, L)`` bool, True = real node (padding is False). ``None`` means all valid.
+    """
+
+    nodes: Tensor
+    adjacency: Tensor | None = None
+    valid: Tensor | None = None
+
+
+class SAILOutput(NamedTuple):
+    """What `SAILPredictor` returns.
+
+    Attributes
+    ----------
+    loc : Tensor
+        ``(N, K, T_f, 2)`` Laplace locations $c_t^k$ (the predicted positions).
+    scale : Tensor
+        ``(N, K, T_f, 2)`` Laplace scales $s_t^k > 0$.
+    logits : Tensor
+        ``(N, K)`` mode logits; ``softmax`` gives $\\pi^k$.
+    embedding : Tensor
+        ``(N, D)`` the target's scene embedding for the contrastive losses: the mean over the
+        $K$ modes of $F_{fused}$ (attribute-aware and scene-aware).
+    attribute_values : Tensor or None
+        ``(N, 3)`` predicted attributes $(\\hat y_e, \\hat y_r, \\hat y_s)$ for
+        `longtail_contrast.attribute_loss`; ``None`` without attribute heads.
+    """
+
+    loc: Tensor
+    scale: Tensor
+    logits: Tensor
+    embedding: Tensor
+    attribute_values: Tensor | None
+
+
+def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+
+def last_valid(points: Tensor, valid: Tensor) -> Tensor:
+    """``(..., T, 2)`` → ``(..., 2)``: the position at the last valid step (0 if none)."""
+    steps = torch.arange(valid.shape[-1], device=valid.device)
+    index = torch.where(valid, steps, -1).amax(dim=-1)  # (...,), -1 when nothing is valid
+    picked = points.gather(-2, index.clamp(min=0)[..., None, None].expand(*index.shape, 1, 2))
+    return picked.squeeze(-2) * (index >= 0).unsqueeze(-1).to(points.dtype)
+
+
+class AgentEncoder(nn.Module):
+    r"""Embedding → Transformer encoder → GRU over one agent's observed track.
+
+    Per step $t$ the input is $[p_t, p_t - p_{t-1}, v_t]$ (position, displacement to the
+    previous step, valid flag); the displacement is 0 unless both steps are valid and
+    invalid steps have zero position. Invalid steps are masked out of the self-attention and
+    zeroed before the GRU. An agent with no valid step gets a zero embedding (never NaN).
+
+    Parameters
+    ----------
+    dim, steps, layers, heads, dropout
+        Width $D$, number of observed steps, Transformer layers, attention heads, dropout.
+    """
+
+    def __init__(self, dim: int, steps: int, layers: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.steps = steps
+        self.embed = nn.Linear(5, dim)
+        self.time = nn.Parameter(torch.empty(steps, dim))
+        nn.init.trunc_normal_(self.time, std=0.02)
+        layer = nn.TransformerEncoderLayer(
+            dim, heads, dim_feedforward=4 * dim, dropout=dropout, batch_first=True
+        )
+        self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
+        self.gru = nn.GRU(dim, dim, batch_first=True)
+
+    def forward(self, track: Tensor, valid: Tensor) -> Tensor:
+        """``track (B, T, 2)``, ``valid (B, T)`` bool → ``(B, D)``."""
+        validf = valid.to(track.dtype).unsqueeze(-1)
+        position = track * validf
+        both = torch.zeros_like(validf)
+        both[:, 1:] = validf[:, 1:] * validf[:, :-1]
+        step = torch.zeros_like(position)
+        step[:, 1:] = position[:, 1:] - position[:, :-1]
+        x = self.embed(torch.cat([position, step * both, validf], dim=-1)) + self.time
+        any_valid = valid.any(dim=1)
+        # an all-invalid row would have every key masked (NaN): let it attend to everything
+        ignore = ~valid & any_valid.unsqueeze(1)
+        x = self.transformer(x, src_key_padding_mask=ignore)
+        _, hidden = self.gru(x * validf)
+        return hidden[-1] * any_valid.unsqueeze(-1).to(x.dtype)
+
+
+class _GATLayer(nn.Module):
+    """One multi-head graph attention layer (Veličković et al.) with a residual and LayerNorm."""
+
+    def __init__(self, dim: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.heads, self.head_dim = heads, dim // heads
+        self.proj = nn.Linear(dim, dim, bias=False)
+        self.att_src = nn.Parameter(torch.empty(heads, self.head_dim))
+        self.att_dst = nn.Parameter(torch.empty(heads, self.head_dim))
+        nn.init.xavier_uniform_(self.att_src)
+        nn.init.xavier_uniform_(self.att_dst)
+        self.out = nn.Linear(dim, dim)
+        self.norm = nn.LayerNorm(dim)
+        self.dropout = nn.Dropout(dropout)
+
+    def forward(self, x: Tensor, allowed: Tensor) -> Tensor:
+        """``x (N, L, D)``, ``allowed (N, L, L)`` bool (every row has a True) → ``(N, L, D)``."""
+        n, length, dim = x.shape
+        h = self.proj(x).view(n, length, self.heads, self.head_dim)
+        dst = (h * self.att_dst).sum(-1)  # (N, L, H): score of node i as the receiver
+        src = (h * self.att_src).sum(-1)  # (N, L, H): score of node j as the sender
+        scores = F.leaky_relu(dst.unsqueeze(2) + src.unsqueeze(1), 0.2)  # (N, L_i, L_j, H)
+        scores = scores.masked_fill(~allowed.unsqueeze(-1), float("-inf"))
+        weights = self.dropout(torch.softmax(scores, dim=2))
+        messages = torch.einsum("nijh,njhd->nihd", weights, h).reshape(n, length, dim)
+        return self.norm(x + self.out(F.elu(messages)))
+
+
+class LaneGraphEncoder(nn.Module):
+    """Linear node embedding followed by ``layers`` graph attention layers → ``(N, L, D)``.
+
+    Attention runs over ``adjacency`` (dense when ``None``) restricted to valid nodes, plus
+    self loops; invalid (padding) nodes come out as zeros.
+    """
+
+    def __init__(self, features: int, dim: int, layers: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.embed = _mlp(features, dim, dim)
+        self.layers = nn.ModuleList(_GATLayer(dim, heads, dropout) for _ in range(layers))
+
+    def forward(self, lanes: LaneGraph) -> Tensor:
+        nodes = lanes.nodes
+        n, length, _ = nodes.shape
+        valid = (
+            torch.ones(n, length, dtype=torch.bool, device=nodes.device)
+            if lanes.valid is None
+            else lanes.valid
+        )
+        allowed = valid.unsqueeze(1) & valid.unsqueeze(2)
+        if lanes.adjacency is not None:
+            allowed = allowed & lanes.adjacency
+        allowed = allowed | torch.eye(length, dtype=torch.bool, device=nodes.device)
+        x = self.embed(nodes)
+        for layer in self.layers:
+            x = layer(x, allowed)
+        return x * valid.unsqueeze(-1).to(x.dtype)
+
+
+class SceneInteractor(nn.Module):
+    r"""$F_{context} = \mathrm{MHA}(H_{mode}, [F_a, F_m] + F_p, [F_a, F_m] + F_p)$.
+
+    $H_{mode} = Q + \phi(F_{target})$ with $K$ learned queries $Q \in \mathbb{R}^{K \times D}$,
+    $F_p = \mathrm{MLP}(x, y)$ of each token's current position in the agent frame (for an
+    agent, its last valid observed position). The attention is followed by a residual,
+    LayerNorm and a feed-forward block. The keys carry no index information, so the result
+    is invariant to the order of the neighbours and lanes.
+    """
+
+    def __init__(self, dim: int, modes: int, heads: int, dropout: float) -> None:
+        super().__init__()
+        self.queries = nn.Parameter(torch.empty(modes, dim))
+        nn.init.normal_(self.queries, std=1.0)
+        self.query_proj = _mlp(dim, dim, dim)
+        self.position = _mlp(2, dim, dim)
+        self.attention = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        self.norm1 = nn.LayerNorm(dim)
+        self.ffn = _mlp(dim, 4 * dim, dim)
+        self.norm2 = nn.LayerNorm(dim)
+
+    def forward(self, target: Tensor, tokens: Tensor, positions: Tensor, valid: Tensor) -> Tensor:
+        """``target (N, D)``, ``tokens (N, S, D)``, ``positions (N, S, 2)``, ``valid (N, S)``
+        bool (token 0, the target, must be valid) → ``(N, K, D)``."""
+        queries = self.queries.unsqueeze(0) + self.query_proj(target).unsqueeze(1)
+        keys = tokens + self.position(positions)
+        attended, _ = self.attention(
+            queries, keys, keys, key_padding_mask=~valid, need_weights=False
+        )
+        context = self.norm1(queries + attended)
+        return self.norm2(context + self.ffn(context))
+
+
+class SAILPredictor(nn.Module):
+    """The SAIL trajectory predictor; see the module docstring for the pipeline.
+
+    Neighbour tokens are valid when the neighbour is annotated at *any* observed step (not
+    only the current one): a pedestrian seen a moment ago is still relevant, and its
+    positional encoding uses its last observed position. The target token is always valid.
+
+    The decoder predicts per-step displacements whose cumulative sum (from the origin, the
+    target's current position) is the Laplace location.
+
+    Examples
+    --------
+    >>> model = SAILPredictor(SAILConfig(num_modes=6))
+    >>> out = model(torch.randn(4, 8, 2), None, torch.randn(4, 3, 8, 2), None)
+    >>> out.loc.shape, out.logits.shape
+    (torch.Size([4, 6, 12, 2]), torch.Size([4, 6]))
+    """
+
+    def __init__(self, config: SAILConfig | None = None) -> None:
+        super().__init__()
+        self.config = config = SAILConfig() if config is None else config
+        d = config.dim
+        self.encoder = AgentEncoder(
+            d, config.history_steps, config.encoder_layers, config.heads, config.dropout
+        )
+        self.lane_encoder = LaneGraphEncoder(
+            config.lane_features, d, config.gat_layers, config.heads, config.dropout
+        )
+        self.interactor = SceneInteractor(d, config.num_modes, config.heads, config.dropout)
+        self.attribute_heads = (
+            AttributeHeads(d, num_heads=config.heads, dropout=config.dropout)
+            if config.use_attribute_heads
+            else None
+        )
+        self.step_queries = nn.Parameter(torch.empty(config.future_steps, d))  # z_t
+        nn.init.trunc_normal_(self.step_queries, std=0.02)
+        self.decoder = nn.GRU(d, d, batch_first=True)
+        self.output_head = _mlp(2 * d, 2 * d, 4)  # phi_MLP(h_t, h_0) -> (dc, s)
+        self.mode_head = _mlp(d, d, 1)  # pi from h_0
+
+    def forward(
+        self,
+        history: Tensor,
+        history_valid: Tensor | None,
+        neighbours: Tensor,
+        neighbours_valid: Tensor | None,
+        lanes: LaneGraph | None = None,
+    ) -> SAILOutput:
+        """Predict ``K`` futures per target.
+
+        Parameters
+        ----------
+        history : Tensor
+            ``(N, history_steps, 2)`` target positions in its agent frame.
+        history_valid : Tensor or None
+            ``(N, history_steps)`` bool; ``None`` = all valid.
+        neighbours : Tensor
+            ``(N, A, T, 2)`` neighbour positions in the target's frame, ``T >= history_steps``
+            (``A`` may be 0); only the first ``history_steps`` steps are used.
+        neighbours_valid : Tensor or None
+            ``(N, A, T)`` bool; ``None`` = all valid.
+        lanes : LaneGraph, optional
+            The lane graph; ``None`` (ETH/UCY) contributes no tokens.
+        """
+        cfg = self.config
+        history, history_valid, neighbours, neighbours_valid = self._check(
+            history, history_valid, neighbours, neighbours_valid
+        )
+        n, a = neighbours.shape[:2]
+        target = self.encoder(history, history_valid)  # F_target (N, D)
+        tokens = [target.unsqueeze(1)]
+        positions = [last_valid(history, history_valid).unsqueeze(1)]
+        valid = [torch.ones(n, 1, dtype=torch.bool, device=history.device)]
+        if a > 0:
+            flat = neighbours.reshape(n * a, cfg.history_steps, 2)
+            flat_valid = neighbours_valid.reshape(n * a, cfg.history_steps)
+            tokens.append(self.encoder(flat, flat_valid).view(n, a, -1))
+            positions.append(last_valid(neighbours, neighbours_valid))
+            valid.append(neighbours_valid.any(dim=-1))
+        if lanes is not None and self._check_lanes(lanes, n).nodes.shape[1] > 0:
+            lane_valid = lanes.valid
+            if lane_valid is None:
+                lane_valid = torch.ones(
+                    lanes.nodes.shape[:2], dtype=torch.bool, device=lanes.nodes.device
+                )
+            tokens.append(self.lane_encoder(lanes))
+            positions.append(lanes.nodes[..., :2])
+            valid.append(lane_valid.to(history.device))
+        context = self.interactor(
+            target, torch.cat(tokens, 1), torch.cat(positions, 1), torch.cat(valid, 1)
+        )  # F_context (N, K, D)
+
+        if self.attribute_heads is not None:
+            attributes = self.attribute_heads(context)
+            fused, values = attributes.fused, attributes.values
+        else:
+            fused, values = context, None
+
+        k, t, d = cfg.num_modes, cfg.future_steps, cfg.dim
+        h0 = fused.reshape(n * k, d)
+        z = self.step_queries.unsqueeze(0).expand(n * k, t, d)
+        h, _ = self.decoder(z, h0.unsqueeze(0).contiguous())  # (N*K, T, D)
+        params = self.output_head(torch.cat([h, h0.unsqueeze(1).expand(-1, t, -1)], dim=-1))
+        loc = params[..., :2].cumsum(dim=1).view(n, k, t, 2)
+        scale = (F.softplus(params[..., 2:]) + _SCALE_FLOOR).view(n, k, t, 2)
+        logits = self.mode_head(h0).view(n, k)
+        return SAILOutput(loc, scale, logits, fused.mean(dim=1), values)
+
+    @torch.no_grad()
+    def predict(
+        self,
+        history: Tensor,
+        history_valid: Tensor | None,
+        neighbours: Tensor,
+        neighbours_valid: Tensor | None,
+        lanes: LaneGraph | None = None,
+    ) -> tuple[Tensor, Tensor]:
+        """Inference: ``(positions (N, K, T_f, 2), probs (N, K))`` without gradients.
+
+        Call ``model.eval()`` first for deterministic results when ``dropout > 0``. Only the
+        prediction path runs (no augmenter or contrastive branches; the attribute value heads
+        are a negligible by-product of `AttributeHeads`).
+        """
+        out = self(history, history_valid, neighbours, neighbours_valid, lanes)
+        return out.loc, torch.softmax(out.logits.float(), dim=-1).to(out.loc.dtype)
+
+    def _check(
+        self,
+        history: Tensor,
+        history_valid: Tensor | None,
+        neighbours: Tensor,
+        neighbours_valid: Tensor | None,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        steps = self.config.history_steps
+        if (
+            not isinstance(history, Tensor)
+            or history.dim() != 3
+            or history.shape[1:]
+            != (
+                steps,
+                2,
+            )
+        ):
+            raise ValueError(f"history must be (N, {steps}, 2), got {_shape(history)}")
+        n = history.shape[0]
+        if not torch.isfinite(history).all():
+            raise ValueError("history must be finite (pad with zeros, never NaN)")
+        if history_valid is None:
+            history_valid = torch.ones(n, steps, dtype=torch.bool, device=history.device)
+        elif history_valid.dtype != torch.bool or history_valid.shape != (n, steps):
+            raise ValueError(
+                f"history_valid must be a bool (N, {steps}) = ({n}, {steps}) tensor, got "
+                f"{history_valid.dtype} {tuple(history_valid.shape)}"
+            )
+        if (
+            not isinstance(neighbours, Tensor)
+            or neighbours.dim() != 4
+            or neighbours.shape[0] != n
+            or neighbours.shape[2] < steps
+            or neighbours.shape[3] != 2
+        ):
+            raise ValueError(
+                f"neighbours must be (N, A, T >= {steps}, 2) with N = {n}, got {_shape(neighbours)}"
+            )
+        if neighbours_valid is None:
+            neighbours_valid = torch.ones(
+                neighbours.shape[:3], dtype=torch.bool, device=neighbours.device
+            )
+        elif neighbours_valid.dtype != torch.bool or neighbours_valid.shape != neighbours.shape[:3]:
+            raise ValueError(
+                f"neighbours_valid must be a bool {tuple(neighbours.shape[:3])} tensor, got "
+                f"{neighbours_valid.dtype} {tuple(neighbours_valid.shape)}"
+            )
+        neighbours_valid = neighbours_valid[:, :, :steps]
+        neighbours = neighbours[:, :, :steps] * neighbours_valid.unsqueeze(-1).to(history.dtype)
+        if not torch.isfinite(neighbours).all():
+            raise ValueError("neighbours must be finite (pad with zeros, never NaN)")
+        return history, history_valid, neighbours, neighbours_valid
+
+    def _check_lanes(self, lanes: LaneGraph, n: int) -> LaneGraph:
+        if not isinstance(lanes, LaneGraph):
+            raise TypeError(f"lanes must be a LaneGraph or None, got {type(lanes).__name__}")
+        f = self.config.lane_features
+        nodes = lanes.nodes
+        if nodes.dim() != 3 or nodes.shape[0] != n or nodes.shape[2] != f:
+            raise ValueError(f"lanes.nodes must be (N, L, {f}) with N = {n}, got {_shape(nodes)}")
+        length = nodes.shape[1]
+        for name, mask, shape in (
+            ("adjacency", lanes.adjacency, (n, length, length)),
+            ("valid", lanes.valid, (n, length)),
+        ):
+            if mask is not None and (mask.dtype != torch.bool or mask.shape != shape):
+                raise ValueError(f"lanes.{name} must be a bool {shape} tensor or None")
+        return lanes
+
+
+def _shape(x: object) -> str:
+    return str(tuple(x.shape)) if isinstance(x, Tensor) else type(x).__name__

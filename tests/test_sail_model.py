@@ -1,0 +1,239 @@
+"""The reference SAIL predictor (examples/sail/model.py) and its task loss."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from examples.sail.losses import task_loss
+from examples.sail.model import LaneGraph, SAILConfig, SAILOutput, SAILPredictor
+
+
+def _model(k: int = 6, **kwargs: object) -> SAILPredictor:
+    torch.manual_seed(0)
+    return SAILPredictor(SAILConfig(num_modes=k, **kwargs))
+
+
+def _batch(n: int = 4, a: int = 3, seed: int = 1) -> dict[str, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    return {
+        "history": torch.randn(n, 8, 2, generator=g),
+        "history_valid": torch.ones(n, 8, dtype=torch.bool),
+        "neighbours": torch.randn(n, a, 8, 2, generator=g) * 3,
+        "neighbours_valid": torch.rand(n, a, 8, generator=g) > 0.2,
+    }
+
+
+def _lanes(n: int = 4, length: int = 5, seed: int = 2) -> LaneGraph:
+    g = torch.Generator().manual_seed(seed)
+    valid = torch.ones(n, length, dtype=torch.bool)
+    valid[0, -2:] = False
+    return LaneGraph(
+        torch.randn(n, length, 4, generator=g),
+        torch.rand(n, length, length, generator=g) > 0.5,
+        valid,
+    )
+
+
+def _finite(out: SAILOutput) -> bool:
+    tensors = [out.loc, out.scale, out.logits, out.embedding]
+    if out.attribute_values is not None:
+        tensors.append(out.attribute_values)
+    return all(bool(torch.isfinite(t).all()) for t in tensors)
+
+
+@pytest.mark.parametrize("k", [1, 6])
+@pytest.mark.parametrize("a", [0, 3])
+@pytest.mark.parametrize("with_lanes", [False, True])
+def test_forward_shapes(k: int, a: int, with_lanes: bool) -> None:
+    model = _model(k)
+    out = model(**_batch(4, a), lanes=_lanes() if with_lanes else None)
+    assert out.loc.shape == (4, k, 12, 2)
+    assert out.scale.shape == (4, k, 12, 2)
+    assert out.logits.shape == (4, k)
+    assert out.embedding.shape == (4, 32)
+    assert out.attribute_values is not None and out.attribute_values.shape == (4, 3)
+    assert _finite(out)
+    assert bool((out.scale > 0).all())
+
+
+def test_invalid_history_and_all_invalid_neighbours_stay_finite() -> None:
+    model = _model(6)
+    batch = _batch(4, 3)
+    batch["history_valid"][0, :5] = False
+    batch["history_valid"][1] = False  # a target with no valid step at all
+    batch["history"][1] = 0.0
+    batch["neighbours_valid"][:] = False
+    batch["neighbours"][:] = 0.0
+    for mode in (model.train, model.eval):
+        mode()
+        out = model(**batch)
+        assert _finite(out)
+    lanes = _lanes()
+    lanes = LaneGraph(lanes.nodes, torch.zeros_like(lanes.adjacency), torch.zeros_like(lanes.valid))
+    assert _finite(model(**batch, lanes=lanes))
+
+
+def test_whole_window_neighbours_use_only_the_observed_steps() -> None:
+    model = _model(6).eval()
+    batch = _batch(3, 2)
+    window = torch.randn(3, 2, 20, 2)
+    window[:, :, :8] = batch["neighbours"]
+    window_valid = torch.ones(3, 2, 20, dtype=torch.bool)
+    window_valid[:, :, :8] = batch["neighbours_valid"]
+    full = model(batch["history"], batch["history_valid"], window, window_valid)
+    observed = model(**batch)
+    torch.testing.assert_close(full.loc, observed.loc)
+
+
+def test_predict_gives_probabilities_without_grad() -> None:
+    model = _model(6).eval()
+    positions, probs = model.predict(**_batch(), lanes=_lanes())
+    assert positions.shape == (4, 6, 12, 2) and probs.shape == (4, 6)
+    assert not positions.requires_grad and not probs.requires_grad
+    torch.testing.assert_close(probs.sum(-1), torch.ones(4))
+    assert bool((probs >= 0).all())
+
+
+def test_neighbour_order_does_not_matter() -> None:
+    model = _model(6).eval()
+    batch = _batch(4, 5)
+    lanes = _lanes()
+    out = model(**batch, lanes=lanes)
+    perm = torch.tensor([3, 0, 4, 2, 1])
+    permuted = dict(batch)
+    permuted["neighbours"] = batch["neighbours"][:, perm]
+    permuted["neighbours_valid"] = batch["neighbours_valid"][:, perm]
+    out2 = model(**permuted, lanes=lanes)
+    for x, y in zip(out, out2, strict=True):
+        torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-5)
+
+
+def test_gradients_reach_every_stage() -> None:
+    model = _model(6)
+    out = model(**_batch(), lanes=_lanes())
+    future = torch.randn(4, 12, 2)
+    loss = task_loss(out, future)["total"] + out.attribute_values.square().sum()
+    loss = loss + out.embedding.square().sum()
+    loss.backward()
+    for name in ("encoder", "lane_encoder", "interactor", "attribute_heads", "decoder"):
+        grads = [p.grad for p in getattr(model, name).parameters()]
+        assert all(g is not None for g in grads), name
+        assert sum(float(g.abs().sum()) for g in grads) > 0, name
+    for name in ("step_queries", "output_head", "mode_head"):
+        module = getattr(model, name)
+        params = [module] if isinstance(module, torch.nn.Parameter) else module.parameters()
+        grads = [p.grad for p in params]
+        # (the last bias of mode_head is shift-invariant under softmax: zero gradient)
+        assert all(g is not None for g in grads), name
+        assert sum(float(g.abs().sum()) for g in grads) > 0, name
+
+
+def test_without_attribute_heads() -> None:
+    model = _model(6, use_attribute_heads=False)
+    assert model.attribute_heads is None
+    out = model(**_batch())
+    assert out.attribute_values is None
+    assert _finite(out) and out.loc.shape == (4, 6, 12, 2)
+    task_loss(out, torch.randn(4, 12, 2))["total"].backward()
+
+
+def _output(loc: torch.Tensor, scale: torch.Tensor, logits: torch.Tensor) -> SAILOutput:
+    return SAILOutput(loc, scale, logits, torch.zeros(loc.shape[0], 32), None)
+
+
+def test_task_loss_hand_computed() -> None:
+    future = torch.tensor([[[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]])  # (1, 3, 2)
+    wrong = future + torch.tensor([0.0, 1.0])
+    loc = torch.stack([wrong, future], dim=1)  # mode 1 is the ground truth
+    scale = torch.full_like(loc, 0.5)
+    logits = torch.tensor([[0.3, -0.2]])
+    terms = task_loss(_output(loc, scale, logits), future)
+    assert float(terms["target"]) == pytest.approx(0.0, abs=1e-5)
+    assert float(terms["cls"]) == pytest.approx(-float(torch.log_softmax(logits, -1)[0, 1]))
+    assert float(terms["reg"]) == pytest.approx(2 * math.log(1.0), abs=1e-6)  # log(2 * 0.5)
+    total = terms["target"] + terms["reg"] + terms["cls"]
+    assert float(terms["total"]) == pytest.approx(float(total))
+
+    # a worse best mode: offset (0.3, 0.4) everywhere -> ADE 0.5, NLL 2 log(2 s) + 0.7 / s
+    loc = torch.stack([wrong, future + torch.tensor([0.3, 0.4])], dim=1)
+    scale = torch.full_like(loc, 2.0)
+    terms = task_loss(_output(loc, scale, logits), future)
+    assert float(terms["target"]) == pytest.approx(0.5, abs=1e-5)
+    assert float(terms["reg"]) == pytest.approx(2 * math.log(4.0) + 0.7 / 2.0, abs=1e-5)
+
+
+def test_task_loss_ignores_invalid_future_steps() -> None:
+    g = torch.Generator().manual_seed(3)
+    loc = torch.randn(3, 4, 12, 2, generator=g)
+    scale = torch.rand(3, 4, 12, 2, generator=g) + 0.1
+    logits = torch.randn(3, 4, generator=g)
+    future = torch.randn(3, 12, 2, generator=g)
+    valid = torch.ones(3, 12, dtype=torch.bool)
+    valid[:, 7:] = False
+    valid[2] = False  # a sample with nothing valid is left out
+    garbage = future.clone()
+    garbage[:, 7:] = 100.0
+    garbage[2] = -50.0
+    a = task_loss(_output(loc, scale, logits), future, valid)
+    b = task_loss(_output(loc, scale, logits), garbage, valid)
+    c = task_loss(_output(loc[:2, :, :7], scale[:2, :, :7], logits[:2]), future[:2, :7])
+    for key in ("target", "reg", "cls", "total"):
+        torch.testing.assert_close(a[key], b[key])
+        torch.testing.assert_close(a[key], c[key])
+    loc.requires_grad_(True)
+    nothing = task_loss(_output(loc, scale, logits), future, torch.zeros(3, 12, dtype=torch.bool))
+    assert float(nothing["total"].detach()) == 0.0
+    nothing["total"].backward()
+    assert loc.grad is not None
+
+
+def test_task_loss_gradient_flows_only_through_losses() -> None:
+    loc = torch.zeros(2, 3, 12, 2, requires_grad=True)
+    scale = torch.ones(2, 3, 12, 2, requires_grad=True)
+    logits = torch.zeros(2, 3, requires_grad=True)
+    terms = task_loss(_output(loc, scale, logits), torch.zeros(2, 12, 2))  # exact hit: safe norm
+    terms["total"].backward()
+    assert all(bool(torch.isfinite(t.grad).all()) for t in (loc, scale, logits))
+
+
+def test_short_training_run_fits_straight_lines() -> None:
+    torch.manual_seed(0)
+    n = 64
+    speed = torch.rand(n) * 2.0 + 1.0  # m/s
+    heading = (torch.rand(n) - 0.5) * 1.0
+    direction = torch.stack([torch.cos(heading), torch.sin(heading)], -1)
+    steps = torch.arange(-7, 13, dtype=torch.float32)
+    track = steps.view(1, 20, 1) * (speed.view(n, 1, 1) * 0.4) * direction.unsqueeze(1)
+    history, future = track[:, :8], track[:, 8:]
+    neighbours = torch.zeros(n, 0, 8, 2)
+
+    model = SAILPredictor(SAILConfig(num_modes=6))
+    optimiser = torch.optim.Adam(model.parameters(), lr=3e-3)
+    losses, targets = [], []  # per step: the total and the minADE term
+    for _ in range(60):
+        terms = task_loss(model(history, None, neighbours, None), future)
+        optimiser.zero_grad()
+        terms["total"].backward()
+        optimiser.step()
+        losses.append(float(terms["total"].detach()))
+        targets.append(float(terms["target"].detach()))
+    with torch.no_grad():
+        final = task_loss(model(history, None, neighbours, None), future)
+    assert float(final["total"]) < 0.5 * losses[0]
+    assert float(final["target"]) < 0.5 * targets[0]
+
+
+def test_bad_input_is_rejected() -> None:
+    model = _model(2)
+    batch = _batch(2, 1)
+    with pytest.raises(ValueError, match="history"):
+        model(torch.randn(2, 7, 2), None, batch["neighbours"], None)
+    with pytest.raises(ValueError, match="neighbours"):
+        model(batch["history"], None, torch.randn(3, 1, 8, 2), None)
+    with pytest.raises(ValueError, match="history_valid"):
+        model(batch["history"], torch.ones(2, 8), batch["neighbours"], None)
+    with pytest.raises(ValueError, match="heads"):
+        SAILConfig(dim=30, heads=4)
