@@ -1,0 +1,76 @@
+"""The ETH/UCY training loop: it trains, clusters, checkpoints atomically and resumes exactly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from examples.sail.eth_ucy import read_windows
+from examples.sail.model import SAILConfig
+from examples.sail.train import TrainConfig, Trainer, evaluate, prepare, save_checkpoint
+
+
+def tiny_split(folder: Path) -> Path:
+    """Six pedestrians walking at different speeds and headings for 30 annotation steps."""
+    lines = []
+    for person in range(6):
+        heading = person * 1.0
+        speed = 0.3 + 0.1 * person
+        for step in range(30):
+            x = speed * step * torch.cos(torch.tensor(heading)).item() + person
+            y = speed * step * torch.sin(torch.tensor(heading)).item()
+            lines.append(f"{10 * step}\t{person}.0\t{x:.3f}\t{y:.3f}")
+    folder.mkdir(parents=True)
+    path = folder / "tiny.txt"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def config() -> TrainConfig:
+    return TrainConfig(
+        epochs=3, batch_size=16, lr=3e-3, warmup_epochs=1, recluster_every=1, num_clusters=3,
+        queue_size=64, num_negatives=16, model=SAILConfig(num_modes=3),
+    )  # fmt: skip
+
+
+def test_training_lowers_the_loss_and_clusters(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")))
+    trainer = Trainer(config(), data)
+    first = trainer.train_epoch()
+    for _ in range(2):
+        last = trainer.train_epoch()
+    assert set(first) == {"task", "attr", "amcl", "fdcl", "policy"}
+    assert all(torch.isfinite(torch.tensor(v)) for v in last.values())
+    assert last["task"] < first["task"]
+    # one warm-up epoch without labels, then a clustering at the end of every epoch
+    assert trainer.efc.num_clusterings == 3
+    table = evaluate(trainer.model, data)
+    assert table["All"]["count"] == len(data) and table["All"]["minFDE"] >= 0
+
+
+def test_resuming_from_a_checkpoint_equals_training_straight_through(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")))
+    straight = Trainer(config(), data)
+    for _ in range(2):
+        straight.train_epoch()
+
+    first = Trainer(config(), data)
+    first.train_epoch()
+    path = save_checkpoint(first, tmp_path / "run")
+    resumed = Trainer(config(), data)
+    resumed.load_state_dict(torch.load(path, weights_only=False))
+    resumed.train_epoch()
+    for a, b in zip(
+        straight.model.state_dict().values(), resumed.model.state_dict().values(), strict=True
+    ):
+        assert torch.equal(a, b)
+    assert torch.equal(straight.amcl.queue.keys, resumed.amcl.queue.keys)
+    assert not (tmp_path / "run" / ".checkpoint.pt.tmp").exists()  # written, then renamed
+
+
+def test_ablations_switch_their_terms_off(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")))
+    ablated = config()
+    ablated.amcl = ablated.fdcl = ablated.attributes = ablated.augment = False
+    assert set(Trainer(ablated, data).train_epoch()) == {"task"}
