@@ -78,19 +78,13 @@ def check_valid(
     if tuple(valid.shape) != tuple(shape):
         raise ValueError(f"{name} must be {tuple(shape)}, got {tuple(valid.shape)}")
     if valid.device != device:
-        raise ValueError(f"{name} must be on {device} like the positions, got {valid.device}")
+        raise ValueError(f"{name} must be on {device} like the data, got {valid.device}")
     return valid
 
 
 def check_mask(mask: Tensor | None, n: int, device: torch.device) -> Tensor:
     """Return a ``(n,)`` bool validity mask (True = valid); ``None`` means all valid."""
-    if mask is None:
-        return torch.ones(n, dtype=torch.bool, device=device)
-    if not isinstance(mask, Tensor) or mask.dtype != torch.bool:
-        raise TypeError(f"mask must be a bool tensor of shape ({n},), got {_describe(mask)}")
-    if mask.shape != (n,):
-        raise ValueError(f"mask must be ({n},), got {tuple(mask.shape)}")
-    return mask
+    return check_valid("mask", mask, (n,), device)
 
 
 def check_labels(name: str, labels: Tensor, n: int) -> None:

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from ._checks import check_choice, check_features, check_positions, check_valid, compute_dtype
+from .attributes._kinematics import last_valid_index
 from .attributes.categories import StateCategory
 from .attributes.tails import tail_subsets
 
@@ -75,9 +76,7 @@ def min_fde(
     $t^*$ is the last valid step of each sample. Parameters and returns as in `min_ade`.
     """
     distances, valid = _distances(pred, gt, valid, probs, k)
-    last = (valid * torch.arange(1, valid.shape[1] + 1, device=valid.device)).argmax(dim=1)
-    final = distances.gather(2, last.view(-1, 1, 1).expand(-1, distances.shape[1], 1)).squeeze(2)
-    return torch.where(valid.any(dim=1), final.amin(dim=1), 0.0)
+    return torch.where(valid.any(dim=1), _at_last_valid(distances, valid).amin(dim=1), 0.0)
 
 
 def miss_rate(
@@ -111,10 +110,7 @@ def miss_rate(
     check_choice("criterion", criterion, CRITERIA)
     distances, valid = _distances(pred, gt, valid, probs, k)
     if criterion == "final":
-        last = (valid * torch.arange(1, valid.shape[1] + 1, device=valid.device)).argmax(dim=1)
-        mode_error = distances.gather(
-            2, last.view(-1, 1, 1).expand(-1, distances.shape[1], 1)
-        ).squeeze(2)
+        mode_error = _at_last_valid(distances, valid)
     else:
         mode_error = torch.where(valid.unsqueeze(1), distances, 0.0).amax(dim=2)
     missed = (mode_error > threshold).all(dim=1) & valid.any(dim=1)
@@ -148,6 +144,12 @@ def _distances(
         pred = pred.gather(1, top.view(n, k, 1, 1).expand(n, k, steps, 2))
     difference = pred.to(dtype) - gt.to(dtype).unsqueeze(1)
     return torch.linalg.vector_norm(difference, dim=-1), valid
+
+
+def _at_last_valid(distances: Tensor, valid: Tensor) -> Tensor:
+    """``(N, k)`` distances of each mode at the sample's last valid step."""
+    last = last_valid_index(valid).view(-1, 1, 1).expand(-1, distances.shape[1], 1)
+    return distances.gather(2, last).squeeze(2)
 
 
 def long_tail_table(

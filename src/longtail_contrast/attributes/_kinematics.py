@@ -36,3 +36,8 @@ def motion(pos: Tensor, valid: Tensor, dt: float, min_speed: float) -> Motion:
 def wrap_angle(angle: Tensor) -> Tensor:
     """Map angles to (-pi, pi]: a heading difference across +-pi is a small turn, not a spin."""
     return torch.atan2(torch.sin(angle), torch.cos(angle))
+
+
+def last_valid_index(valid: Tensor) -> Tensor:
+    """``(N, T)`` bool -> ``(N,)`` index of each row's last valid step (0 for a row without any)."""
+    return (valid * torch.arange(1, valid.shape[-1] + 1, device=valid.device)).argmax(dim=-1)

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor
 
 from .._checks import compute_dtype
-from ._kinematics import motion
+from ._kinematics import last_valid_index, motion
 from ._validation import check_dt, check_positions, check_valid
 
 __all__ = [
@@ -64,8 +64,7 @@ def prediction_error(pred: Tensor, gt: Tensor, valid: Tensor | None = None) -> T
     dtype = compute_dtype(pred)
     if steps == 0 or n == 0:
         return gt.new_zeros(n, dtype=dtype)
-    step_numbers = torch.arange(1, steps + 1, device=gt.device)
-    last = (valid * step_numbers).argmax(dim=1)  # index of the last valid step
+    last = last_valid_index(valid)
     rows = torch.arange(n, device=gt.device)
     final_truth = gt[rows, last].to(dtype)  # (N, 2)
     final_pred = pred[rows, :, last].to(dtype)  # (N, K, 2)
