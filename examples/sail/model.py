@@ -204,13 +204,15 @@ class _GATLayer(nn.Module):
     def forward(self, x: Tensor, allowed: Tensor) -> Tensor:
         """``x (N, L, D)``, ``allowed (N, L, L)`` bool (every row has a True) → ``(N, L, D)``."""
         n, length, dim = x.shape
-        h = self.proj(x).view(n, length, self.heads, self.head_dim)
-        dst = (h * self.att_dst).sum(-1)  # (N, L, H): score of node i as the receiver
-        src = (h * self.att_src).sum(-1)  # (N, L, H): score of node j as the sender
-        scores = F.leaky_relu(dst.unsqueeze(2) + src.unsqueeze(1), 0.2)  # (N, L_i, L_j, H)
-        scores = scores.masked_fill(~allowed.unsqueeze(-1), float("-inf"))
-        weights = self.dropout(torch.softmax(scores, dim=2))
-        messages = torch.einsum("nijh,njhd->nihd", weights, h).reshape(n, length, dim)
+        # (N, H, L, d): heads first, so that the softmax and the aggregation run over the
+        # innermost, contiguous axis
+        h = self.proj(x).view(n, length, self.heads, self.head_dim).transpose(1, 2)
+        dst = (h * self.att_dst.unsqueeze(1)).sum(-1)  # (N, H, L): node i as the receiver
+        src = (h * self.att_src.unsqueeze(1)).sum(-1)  # (N, H, L): node j as the sender
+        scores = F.leaky_relu(dst.unsqueeze(-1) + src.unsqueeze(-2), 0.2)  # (N, H, L_i, L_j)
+        scores = scores.masked_fill(~allowed.unsqueeze(1), float("-inf"))
+        weights = self.dropout(torch.softmax(scores, dim=-1))
+        messages = (weights @ h).transpose(1, 2).reshape(n, length, dim)
         return self.norm(x + self.out(F.elu(messages)))
 
 
@@ -346,16 +348,18 @@ class SAILPredictor(nn.Module):
             history, history_valid, neighbours, neighbours_valid
         )
         n, a = neighbours.shape[:2]
-        target = self.encoder(history, history_valid)  # F_target (N, D)
-        tokens = [target.unsqueeze(1)]
-        positions = [last_valid(history, history_valid).unsqueeze(1)]
-        valid = [torch.ones(n, 1, dtype=torch.bool, device=history.device)]
-        if a > 0:
-            flat = neighbours.reshape(n * a, cfg.history_steps, 2)
-            flat_valid = neighbours_valid.reshape(n * a, cfg.history_steps)
-            tokens.append(self.encoder(flat, flat_valid).view(n, a, -1))
-            positions.append(last_valid(neighbours, neighbours_valid))
-            valid.append(neighbours_valid.any(dim=-1))
+        # one encoder pass over the targets and all their neighbours: F_a = {F_target, F_nbr}
+        tracks = torch.cat([history.unsqueeze(1), neighbours], dim=1)
+        tracks_valid = torch.cat([history_valid.unsqueeze(1), neighbours_valid], dim=1)
+        agents = self.encoder(
+            tracks.reshape(n * (a + 1), cfg.history_steps, 2),
+            tracks_valid.reshape(n * (a + 1), cfg.history_steps),
+        ).view(n, a + 1, -1)
+        target = agents[:, 0]  # F_target (N, D)
+        tokens = [agents]
+        positions = [last_valid(tracks, tracks_valid)]
+        valid = [tracks_valid.any(dim=-1)]
+        valid[0][:, 0] = True
         if lanes is not None and self._check_lanes(lanes, n).nodes.shape[1] > 0:
             lane_valid = lanes.valid
             if lane_valid is None:
