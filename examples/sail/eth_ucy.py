@@ -17,6 +17,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from .data import AgentSamples, keep_nearest, to_frame
+
 __all__ = ["DT", "FUTURE", "OBSERVED", "SCENES", "SPLITS", "EthUcySource", "TrajectoryWindows"]
 
 OBSERVED, FUTURE, DT = 8, 12, 0.4
@@ -62,27 +64,50 @@ class TrajectoryWindows:
         """The same windows in each target's frame: origin at its current (last observed)
         position, heading along +x (the direction of its last observed step; a target that
         did not move keeps the world orientation)."""
-        origin = self.history[:, -1]
-        step = self.history[:, -1] - self.history[:, -2]
-        moving = torch.linalg.vector_norm(step, dim=-1) > 1e-6
-        heading = torch.where(moving, torch.atan2(step[:, 1], step[:, 0]), 0.0)
-        cos, sin = torch.cos(heading), torch.sin(heading)
-        rotation = torch.stack([torch.stack([cos, sin], -1), torch.stack([-sin, cos], -1)], -2)
-
-        def transform(points: Tensor, batch_dims: int) -> Tensor:
-            shape = (points.shape[0],) + (1,) * batch_dims + (2,)
-            local = points - origin.view(shape)
-            return torch.einsum("n...j,nij->n...i", local, rotation)
-
-        neighbours = transform(self.neighbours, 2) * self.neighbours_valid.unsqueeze(-1)
+        origin, heading = self.history[:, -1], self.heading()
+        neighbours = to_frame(self.neighbours, origin, heading) * self.neighbours_valid[..., None]
         return TrajectoryWindows(
-            transform(self.history, 1),
-            transform(self.future, 1),
+            to_frame(self.history, origin, heading),
+            to_frame(self.future, origin, heading),
             neighbours,
             self.neighbours_valid,
             self.start_frame,
             self.agent_id,
             self.source,
+        )
+
+    def heading(self) -> Tensor:
+        """``(N,)`` the direction of each target's last observed step (0 if it did not move)."""
+        step = self.history[:, -1] - self.history[:, -2]
+        moving = torch.linalg.vector_norm(step, dim=-1) > 1e-6
+        return torch.where(moving, torch.atan2(step[:, 1], step[:, 0]), 0.0)
+
+    def to_samples(self, max_neighbours: int = 16) -> AgentSamples:
+        """The example's batch format (agent frame), keeping the ``max_neighbours`` nearest
+        neighbours (see `keep_nearest`)."""
+        local = self.to_agent_frame()
+        track = torch.cat([local.history, local.future], dim=1)
+        track_valid = torch.ones(track.shape[:2], dtype=torch.bool)
+        neighbours, neighbours_valid = keep_nearest(
+            track, track_valid, local.neighbours, local.neighbours_valid, max_neighbours
+        )
+        tokens = tuple(
+            f"{name}:{frame}:{agent}"
+            for name, frame, agent in zip(
+                self.source, self.start_frame.tolist(), self.agent_id.tolist(), strict=True
+            )
+        )
+        return AgentSamples(
+            local.history,
+            track_valid[:, :OBSERVED],
+            local.future,
+            track_valid[:, OBSERVED:],
+            neighbours,
+            neighbours_valid,
+            self.history[:, -1],
+            self.heading(),
+            DT,
+            tokens,
         )
 
 
@@ -115,6 +140,10 @@ class EthUcySource:
         self.files = sorted(self.folder.glob("*.txt"))
         if not self.files:
             raise FileNotFoundError(f"no .txt files in {self.folder}")
+
+    def samples(self, max_neighbours: int = 16) -> AgentSamples:
+        """Every target window of the split in the example's batch format."""
+        return self.windows().to_samples(max_neighbours)
 
     def windows(self) -> TrajectoryWindows:
         """Every target window of every file of the split, in world coordinates."""
