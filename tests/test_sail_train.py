@@ -1,14 +1,22 @@
-"""The ETH/UCY training loop: it trains, clusters, checkpoints atomically and resumes exactly."""
+"""The SAIL training loop: it trains, clusters, checkpoints atomically and resumes exactly."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from examples.sail.eth_ucy import read_windows
+from examples.sail.evaluate import predict
 from examples.sail.model import SAILConfig
-from examples.sail.train import TrainConfig, Trainer, evaluate, prepare, save_checkpoint
+from examples.sail.train import (
+    TrainConfig,
+    Trainer,
+    load_checkpoint,
+    prepare,
+    save_checkpoint,
+)
 
 
 def tiny_split(folder: Path) -> Path:
@@ -35,7 +43,7 @@ def config() -> TrainConfig:
 
 
 def test_training_lowers_the_loss_and_clusters(tmp_path: Path) -> None:
-    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")))
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
     trainer = Trainer(config(), data)
     first = trainer.train_epoch()
     for _ in range(2):
@@ -45,12 +53,13 @@ def test_training_lowers_the_loss_and_clusters(tmp_path: Path) -> None:
     assert last["task"] < first["task"]
     # one warm-up epoch without labels, then a clustering at the end of every epoch
     assert trainer.efc.num_clusterings == 3
-    table = evaluate(trainer.model, data)
-    assert table["All"]["count"] == len(data) and table["All"]["minFDE"] >= 0
+    positions, probs = predict(trainer.model, data)
+    assert positions.shape == (len(data), 3, 12, 2) and torch.isfinite(positions).all()
+    assert torch.allclose(probs.sum(-1), torch.ones(len(data)))
 
 
 def test_resuming_from_a_checkpoint_equals_training_straight_through(tmp_path: Path) -> None:
-    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")))
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
     straight = Trainer(config(), data)
     for _ in range(2):
         straight.train_epoch()
@@ -59,7 +68,7 @@ def test_resuming_from_a_checkpoint_equals_training_straight_through(tmp_path: P
     first.train_epoch()
     path = save_checkpoint(first, tmp_path / "run")
     resumed = Trainer(config(), data)
-    resumed.load_state_dict(torch.load(path, weights_only=False))
+    resumed.load_state_dict(load_checkpoint(path))
     resumed.train_epoch()
     for a, b in zip(
         straight.model.state_dict().values(), resumed.model.state_dict().values(), strict=True
@@ -70,7 +79,38 @@ def test_resuming_from_a_checkpoint_equals_training_straight_through(tmp_path: P
 
 
 def test_ablations_switch_their_terms_off(tmp_path: Path) -> None:
-    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")))
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
     ablated = config()
-    ablated.amcl = ablated.fdcl = ablated.attributes = ablated.augment = False
+    ablated.amcl = ablated.fdcl = ablated.adp = ablated.agta = False
     assert set(Trainer(ablated, data).train_epoch()) == {"task"}
+    no_agta = config()
+    no_agta.agta = False
+    trainer = Trainer(no_agta, data)
+    assert set(trainer.train_epoch()) == {"task", "attr", "amcl", "fdcl"}
+    policy = trainer.augmenter.policy(torch.randn(5, 3))[0]
+    assert torch.allclose(policy, torch.full((5, 4), 0.25))  # random augmentation, untrained
+
+
+def test_static_clustering_clusters_once(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
+    static = config()
+    static.efc = False
+    trainer = Trainer(static, data)
+    for _ in range(3):
+        trainer.train_epoch()
+    assert trainer.efc.num_clusterings == 1
+
+
+def test_a_truncated_checkpoint_is_never_loaded_as_good(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
+    trainer = Trainer(config(), data)
+    trainer.train_epoch()
+    path = save_checkpoint(trainer, tmp_path / "run")
+    whole = path.read_bytes()
+    # a crash mid-write leaves only the temporary file: the last good checkpoint stays
+    (tmp_path / "run" / ".checkpoint.pt.tmp").write_bytes(whole[: len(whole) // 2])
+    assert load_checkpoint(path)["epoch"] == 1
+    # and a checkpoint damaged some other way is refused, not half-loaded
+    path.write_bytes(whole[: len(whole) // 2])
+    with pytest.raises(RuntimeError, match="not a readable checkpoint"):
+        load_checkpoint(path)

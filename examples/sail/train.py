@@ -1,32 +1,39 @@
-"""Train and evaluate the SAIL predictor on ETH/UCY with the library's long-tail components.
+"""Train the SAIL predictor with the library's long-tail components, on nuScenes or ETH/UCY.
 
-``python -m examples.sail.train --root PATH/TO/eth_ucy --scene eth --epochs 120 --out runs/eth``
+``python -m examples.sail.train --source nuscenes --dataroot PATH --out runs/nuscenes``
+``python -m examples.sail.train --source eth_ucy --root PATH/TO/eth_ucy --scene eth --out runs/eth``
 
 Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0.1), where
 
-* L_attr supervises the attribute heads with the normalised (y_e, y_r, y_s) of each window
-  (y_e: the constant-velocity baseline's FDE);
-* the attribute-guided augmenter makes the second view of each history, and learns from the
-  distance between the two views' embeddings (REINFORCE);
+* L_attr (ADP) supervises the attribute heads with the normalised (y_e, y_r, y_s) of each
+  sample (y_e: the constant-velocity baseline's FDE, or another model's per-sample minFDE given
+  with ``--baseline-fde``);
+* the attribute-guided augmenter (AGTA) makes the second view of each history, and learns from
+  the distance between the two views' embeddings (REINFORCE);
 * L_amcl contrasts the online embedding with the momentum model's embedding of the second view;
-* L_fdcl pulls the two views together under EFC's pseudo-labels (re-clustered after the
-  warm-up and every few epochs).
+* L_fdcl pulls the two views together under EFC's pseudo-labels (re-clustered after the warm-up
+  and every few epochs).
 
-Each long-tail part can be switched off (``--no-attributes``, ``--no-augment``, ``--no-amcl``,
-``--no-fdcl``). A checkpoint with everything needed to resume is written atomically after each
-epoch; ``--resume`` continues from it. The evaluation writes ``report.md``: minADE/minFDE of the
-K modes over Top 1-5 % / Rest / All by the constant-velocity baseline's FDE.
+The ablations of the paper's Table 8 are flags: ``--no-agta`` (A: the augmenter's policy stays
+uniform, i.e. one random strategy per sample), ``--no-adp`` (B: no L_attr), ``--no-amcl`` (C),
+``--no-efc`` (D: pseudo-labels clustered once after the warm-up, then fixed), ``--no-fdcl``
+(E). A checkpoint with everything needed to resume is written atomically after each epoch;
+``--resume`` continues from it. ``python -m examples.sail.evaluate --run OUT`` writes the report.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import random
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor
+from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from longtail_contrast import (
@@ -38,25 +45,25 @@ from longtail_contrast import (
     MomentumEncoder,
     attribute_loss,
 )
-from longtail_contrast.attributes import (
-    AttributeNormalizer,
-    collision_risk,
-    prediction_error,
-    state_complexity,
-)
-from longtail_contrast.metrics import format_table, long_tail_table, min_ade, min_fde
+from longtail_contrast.attributes import AttributeNormalizer
 
-from .baselines import constant_velocity
-from .eth_ucy import DT, FUTURE, OBSERVED, EthUcySource, TrajectoryWindows
+from .baselines import load_fde
+from .data import AgentSamples, LongTailAttributes, long_tail_attributes
 from .losses import task_loss
 from .model import SAILConfig, SAILPredictor
 
 CHECKPOINT = "checkpoint.pt"
+SOURCES = ("nuscenes", "eth_ucy")
+PARTS = ("agta", "adp", "amcl", "efc", "fdcl")
 
 
 @dataclass
 class TrainConfig:
-    """Everything a run depends on (saved in the checkpoint)."""
+    """Everything a run depends on (saved in the checkpoint); defaults are the paper's.
+
+    ``agta``, ``adp``, ``amcl``, ``efc`` and ``fdcl`` switch the long-tail parts on; each
+    ``False`` is one ablation of the paper's Table 8.
+    """
 
     epochs: int = 120
     batch_size: int = 32
@@ -68,47 +75,50 @@ class TrainConfig:
     num_clusters: int = 5
     queue_size: int = 4096
     num_negatives: int = 256
-    attributes: bool = True
-    augment: bool = True
+    momentum: tuple[float, float] = (0.95, 0.999)
+    agta: bool = True
+    adp: bool = True
     amcl: bool = True
+    efc: bool = True
     fdcl: bool = True
+    workers: int = 0
     model: SAILConfig = field(default_factory=SAILConfig)
 
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        values = dict(values)
+        values["model"] = SAILConfig(**values["model"])
+        values["lambdas"], values["momentum"] = tuple(values["lambdas"]), tuple(values["momentum"])
+        return cls(**values)
 
-@dataclass
+
+@dataclass(frozen=True)
 class Prepared:
-    """Model inputs of a split in the agent frame, and the attributes of each window."""
+    """The samples of a split and their long-tail attributes."""
 
-    history: Tensor
-    future: Tensor
-    neighbours: Tensor
-    neighbours_valid: Tensor
-    attributes: Tensor  # (N, 3): y_e, y_r, y_s
+    samples: AgentSamples
+    attributes: LongTailAttributes
 
     def __len__(self) -> int:
-        return self.history.shape[0]
+        return len(self.samples)
 
 
-def prepare(windows: TrajectoryWindows) -> Prepared:
-    """Agent-frame inputs and the three long-tail attributes of every window."""
-    local = windows.to_agent_frame()
-    track = torch.cat([local.history, local.future], dim=1)
-    baseline = constant_velocity(local.history, FUTURE)
-    attributes = torch.stack(
-        [
-            prediction_error(baseline, local.future),
-            collision_risk(track, local.neighbours, DT, others_valid=local.neighbours_valid),
-            state_complexity(track, DT),
-        ],
-        dim=1,
-    )
-    return Prepared(
-        local.history,
-        local.future,
-        local.neighbours[:, :, :OBSERVED],
-        local.neighbours_valid[:, :, :OBSERVED],
-        attributes,
-    )
+def prepare(samples: AgentSamples, baseline_fde: Tensor | None = None) -> Prepared:
+    """The samples with their attributes (see `data.long_tail_attributes`)."""
+    return Prepared(samples, long_tail_attributes(samples, baseline_fde))
+
+
+class _Batches(Dataset):
+    """Index batches → sample batches, so that DataLoader workers can assemble them."""
+
+    def __init__(self, data: Prepared) -> None:
+        self.data = data
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+    def __getitem__(self, indices: Tensor) -> tuple[Tensor, AgentSamples, Tensor]:
+        return indices, self.data.samples.select(indices), self.data.attributes.values[indices]
 
 
 class Trainer:
@@ -118,10 +128,12 @@ class Trainer:
         self.config = config
         self.train = train
         torch.manual_seed(config.seed)
+        random.seed(config.seed)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.model = SAILPredictor(config.model)
+        base, final = config.momentum
         self.key_model = MomentumEncoder(
-            self.model, CosineMomentumSchedule(0.95, 0.999, total=config.epochs)
+            self.model, CosineMomentumSchedule(base, final, total=config.epochs)
         )
         self.augmenter = AttributeGuidedAugmenter()
         parameters = list(self.model.parameters()) + list(self.augmenter.parameters())
@@ -130,15 +142,22 @@ class Trainer:
         self.amcl = AMCLLoss(dim, config.queue_size, config.num_negatives)
         self.fdcl = FDCLLoss()
         self.efc = EvolvingFeatureClustering(
-            len(train), dim, config.num_clusters, config.warmup_epochs, config.recluster_every
+            len(train),
+            dim,
+            config.num_clusters,
+            config.warmup_epochs,
+            config.recluster_every if config.efc else None,
+            seed=config.seed,
         )
-        self.normalizer = AttributeNormalizer().fit(train.attributes)
+        self.normalizer = AttributeNormalizer().fit(train.attributes.values)
         self.epoch = 0
+        self.log: list[dict[str, float]] = []
 
-    def state_dict(self) -> dict:
+    def state_dict(self) -> dict[str, Any]:
         return {
             "config": asdict(self.config),
             "epoch": self.epoch,
+            "log": self.log,
             "model": self.model.state_dict(),
             "key_model": self.key_model.state_dict(),
             "augmenter": self.augmenter.state_dict(),
@@ -148,24 +167,35 @@ class Trainer:
             "normalizer": self.normalizer.state_dict(),
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
+            "python_rng": random.getstate(),
         }
 
-    def load_state_dict(self, state: dict) -> None:
-        self.epoch = state["epoch"]
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.epoch, self.log = state["epoch"], list(state["log"])
         for name in ("model", "key_model", "augmenter", "optimizer", "amcl", "efc", "normalizer"):
             getattr(self, name).load_state_dict(state[name])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
+        random.setstate(state["python_rng"])
 
     def train_epoch(self) -> dict[str, float]:
-        """One pass over the training windows; returns the epoch means of the loss terms."""
-        config, data = self.config, self.train
+        """One pass over the training samples; returns the epoch means of the loss terms."""
+        config = self.config
         self.model.train()
-        order = torch.randperm(len(data), generator=self.generator)
-        batches = order.split(config.batch_size)
+        self.augmenter.train()
+        order = torch.randperm(len(self.train), generator=self.generator)
+        batches = list(order.split(config.batch_size))
+        loader = DataLoader(
+            _Batches(self.train),
+            batch_size=None,
+            sampler=batches,
+            num_workers=config.workers,
+            multiprocessing_context="spawn" if config.workers else None,
+        )
         totals: dict[str, float] = {}
-        for step, indices in enumerate(tqdm(batches, desc=f"epoch {self.epoch + 1}", leave=False)):
-            terms = self._losses(indices)
+        progress = tqdm(loader, desc=f"epoch {self.epoch + 1}/{config.epochs}", leave=False)
+        for step, (indices, batch, attributes) in enumerate(progress):
+            terms = self._losses(indices, batch, attributes)
             loss = sum(terms.values())
             self.optimizer.zero_grad()
             loss.backward()
@@ -173,36 +203,37 @@ class Trainer:
             self.key_model.update(self.epoch + (step + 1) / len(batches))
             for name, value in terms.items():
                 totals[name] = totals.get(name, 0.0) + float(value.detach())
+            progress.set_postfix(loss=f"{float(loss.detach()):.3f}")
         self.epoch += 1
         self.efc.step(self.epoch)
-        return {name: value / len(batches) for name, value in totals.items()}
+        means = {name: value / len(batches) for name, value in totals.items()}
+        self.log.append({"epoch": float(self.epoch), **means})
+        return means
 
-    def _losses(self, indices: Tensor) -> dict[str, Tensor]:
-        config, data = self.config, self.train
-        history, neighbours = data.history[indices], data.neighbours[indices]
-        neighbours_valid = data.neighbours_valid[indices]
-        history_valid = torch.ones(history.shape[:2], dtype=torch.bool)
-        normalised = self.normalizer.transform(data.attributes[indices])
-        output = self.model(history, history_valid, neighbours, neighbours_valid)
-        terms = {"task": task_loss(output, data.future[indices])["total"]}
+    def _losses(
+        self, indices: Tensor, batch: AgentSamples, attributes: Tensor
+    ) -> dict[str, Tensor]:
+        config = self.config
+        history, history_valid = batch.history, batch.history_valid
+        neighbours, neighbours_valid = batch.observed_neighbours
+        normalised = self.normalizer.transform(attributes)
+        output = self.model(history, history_valid, neighbours, neighbours_valid, batch.lanes)
+        terms = {"task": task_loss(output, batch.future, batch.future_valid)["total"]}
         lambda_attr, lambda_amcl, lambda_fdcl = config.lambdas
-        if config.attributes and output.attribute_values is not None:
+        if config.adp and output.attribute_values is not None:
             terms["attr"] = lambda_attr * attribute_loss(output.attribute_values, normalised)
         if not (config.amcl or config.fdcl):
             return terms
-        if config.augment:
-            view = self.augmenter(history, history_valid, normalised, generator=self.generator)
-            view_history, view_valid = view.traj, view.valid
-        else:
-            view_history, view_valid = history, history_valid
+        view = self.augmenter(history, history_valid, normalised, generator=self.generator)
+        context = (neighbours, neighbours_valid, batch.lanes)
         if config.amcl:
-            key = self.key_model(view_history, view_valid, neighbours, neighbours_valid).embedding
+            key = self.key_model(view.traj, view.valid, *context).embedding
             terms["amcl"] = lambda_amcl * self.amcl(output.embedding, key, indices=indices)
-        second = self.model(view_history, view_valid, neighbours, neighbours_valid).embedding
+        second = self.model(view.traj, view.valid, *context).embedding
         if config.fdcl:
             views = torch.stack([output.embedding, second], dim=1)
             terms["fdcl"] = lambda_fdcl * self.fdcl(views, self.efc.labels(indices))
-        if config.augment:
+        if config.agta:
             # a view far from the original in embedding space is a harder, more useful view
             distance = 1 - torch.cosine_similarity(output.embedding, second, dim=1).detach()
             terms["policy"] = self.augmenter.policy_loss(view, distance)
@@ -211,61 +242,146 @@ class Trainer:
 
 
 def save_checkpoint(trainer: Trainer, folder: Path) -> Path:
-    """Write the checkpoint atomically: a temporary file, then a rename."""
+    """Write the checkpoint atomically: a temporary file, flushed to disk, then a rename."""
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / CHECKPOINT
     temporary = folder / f".{CHECKPOINT}.tmp"
-    torch.save(trainer.state_dict(), temporary)
+    with open(temporary, "wb") as file:
+        torch.save(trainer.state_dict(), file)
+        file.flush()
+        os.fsync(file.fileno())
     os.replace(temporary, path)
     return path
 
 
-@torch.no_grad()
-def evaluate(model: SAILPredictor, data: Prepared) -> dict[str, dict[str, float]]:
-    """minADE/minFDE of all K modes over the subsets by the constant-velocity FDE."""
-    model.eval()
-    history_valid = torch.ones(data.history.shape[:2], dtype=torch.bool)
-    positions, _ = model.predict(
-        data.history, history_valid, data.neighbours, data.neighbours_valid
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """A checkpoint written by `save_checkpoint`; a damaged file raises `RuntimeError`."""
+    try:
+        state = torch.load(path, weights_only=False)
+    except Exception as error:  # torch raises several types for a truncated zip
+        raise RuntimeError(f"{path} is not a readable checkpoint ({error})") from error
+    missing = {"config", "epoch", "model", "optimizer"} - set(state)
+    if missing:
+        raise RuntimeError(f"{path} is not a SAIL checkpoint: it lacks {sorted(missing)}")
+    return state
+
+
+def add_source_arguments(parser: argparse.ArgumentParser) -> None:
+    """The data-source flags shared by `train`, `evaluate` and `demo`."""
+    group = parser.add_argument_group("data")
+    group.add_argument("--source", choices=SOURCES, default="nuscenes")
+    group.add_argument("--dataroot", type=Path, help="nuScenes folder (tables and maps/)")
+    group.add_argument("--version", default="v1.0-mini")
+    group.add_argument("--train-split", default=None, help="default: mini_train / train")
+    group.add_argument("--eval-split", default=None, help="default: mini_val / test")
+    group.add_argument("--root", type=Path, help="ETH/UCY folder with eth/, hotel/, ...")
+    group.add_argument("--scene", default="eth", help="the left-out ETH/UCY scene")
+    group.add_argument("--max-neighbours", type=int, default=16)
+    group.add_argument(
+        "--baseline-fde",
+        type=Path,
+        help="per-sample minFDE of another model on the split this command reads, for y_e",
     )
-    metrics = {"minADE": min_ade(positions, data.future), "minFDE": min_fde(positions, data.future)}
-    return long_tail_table(metrics, rank_by=data.attributes[:, 0])
+
+
+def load_samples(args: argparse.Namespace, split: str) -> AgentSamples:
+    """The ``"train"`` or ``"eval"`` samples of the source the flags name."""
+    if args.source == "eth_ucy":
+        from .eth_ucy import EthUcySource
+
+        if args.root is None:
+            raise SystemExit("--source eth_ucy needs --root")
+        name = args.train_split if split == "train" else args.eval_split
+        name = name or ("train" if split == "train" else "test")
+        return EthUcySource(args.root, args.scene, name).samples(args.max_neighbours)
+    from .nuscenes_source import NuScenesSource
+
+    if args.dataroot is None:
+        raise SystemExit("--source nuscenes needs --dataroot")
+    mini = args.version.endswith("mini")
+    name = args.train_split if split == "train" else args.eval_split
+    name = name or {("train", True): "mini_train", ("train", False): "train"}.get(
+        (split, mini), "mini_val" if mini else "val"
+    )
+    source = NuScenesSource(args.dataroot, args.version, name, max_neighbours=args.max_neighbours)
+    return source.samples()
+
+
+def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
+    """The paper's model for the source: K = 25 on nuScenes, 20 on ETH/UCY."""
+    modes = args.modes or (25 if args.source == "nuscenes" else 20)
+    return SAILConfig(
+        num_modes=modes,
+        history_steps=samples.history.shape[1],
+        future_steps=samples.future.shape[1],
+        dim=args.dim,
+    )
+
+
+def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) -> Trainer:
+    """Train to ``config.epochs``, checkpointing after each epoch; resume when asked."""
+    trainer = Trainer(config, data)
+    if resume and (out / CHECKPOINT).exists():
+        state = load_checkpoint(out / CHECKPOINT)
+        if state["config"] != asdict(config):
+            raise SystemExit(f"{out / CHECKPOINT} was written with another configuration")
+        trainer.load_state_dict(state)
+        print(f"resumed at epoch {trainer.epoch}")
+    while trainer.epoch < config.epochs:
+        means = trainer.train_epoch()
+        save_checkpoint(trainer, out)
+        print(f"epoch {trainer.epoch}: " + "  ".join(f"{k} {v:.4f}" for k, v in means.items()))
+    return trainer
+
+
+def build_parser(description: str) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=description)
+    add_source_arguments(parser)
+    group = parser.add_argument_group("training")
+    group.add_argument("--epochs", type=int, default=120)
+    group.add_argument("--warmup-epochs", type=int, default=10)
+    group.add_argument("--recluster-every", type=int, default=5)
+    group.add_argument("--batch-size", type=int, default=32)
+    group.add_argument("--lr", type=float, default=5e-4)
+    group.add_argument("--modes", type=int, default=None, help="K (default 25 / 20)")
+    group.add_argument("--dim", type=int, default=32)
+    group.add_argument("--seed", type=int, default=0)
+    group.add_argument("--workers", type=int, default=0, help="DataLoader workers (spawn)")
+    group.add_argument("--out", type=Path, default=Path("runs/sail"))
+    group.add_argument("--resume", action="store_true")
+    for part in PARTS:
+        group.add_argument(f"--no-{part}", dest=part, action="store_false")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainConfig:
+    return TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        warmup_epochs=args.warmup_epochs,
+        recluster_every=args.recluster_every,
+        workers=args.workers,
+        model=model_config(args, samples),
+        **{part: getattr(args, part) for part in PARTS},
+    )
+
+
+def run_training(args: argparse.Namespace) -> Trainer:
+    """Train on the flags of `build_parser`; writes ``run.json`` and the checkpoint to
+    ``args.out``."""
+    samples = load_samples(args, "train")
+    fde = None if args.baseline_fde is None else load_fde(args.baseline_fde, len(samples))
+    config = config_from_args(args, samples)
+    args.out.mkdir(parents=True, exist_ok=True)
+    flags = {key: str(value) for key, value in vars(args).items() if value is not None}
+    (args.out / "run.json").write_text(json.dumps(flags, indent=2) + "\n")
+    return train(config, prepare(samples, fde), args.out, args.resume)
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--root", required=True, help="folder with eth/, hotel/, univ/, ...")
-    parser.add_argument("--scene", default="eth")
-    parser.add_argument("--epochs", type=int, default=120)
-    parser.add_argument("--batch-size", type=int, default=32)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path("runs/sail"))
-    parser.add_argument("--resume", action="store_true")
-    for part in ("attributes", "augment", "amcl", "fdcl"):
-        parser.add_argument(f"--no-{part}", dest=part, action="store_false")
-    args = parser.parse_args(argv)
-    config = TrainConfig(
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        seed=args.seed,
-        attributes=args.attributes,
-        augment=args.augment,
-        amcl=args.amcl,
-        fdcl=args.fdcl,
-    )
-    train = prepare(EthUcySource(args.root, args.scene, "train").windows())
-    test = prepare(EthUcySource(args.root, args.scene, "test").windows())
-    trainer = Trainer(config, train)
-    if args.resume and (args.out / CHECKPOINT).exists():
-        trainer.load_state_dict(torch.load(args.out / CHECKPOINT, weights_only=False))
-    while trainer.epoch < config.epochs:
-        means = trainer.train_epoch()
-        save_checkpoint(trainer, args.out)
-        print(f"epoch {trainer.epoch}: " + "  ".join(f"{k} {v:.4f}" for k, v in means.items()))
-    table = evaluate(trainer.model, test)
-    report = f"# SAIL on ETH/UCY {args.scene} (test)\n\n" + format_table({"SAIL": table}) + "\n"
-    (args.out / "report.md").write_text(report)
-    print(report)
+    run_training(build_parser(__doc__.splitlines()[0]).parse_args(argv))
 
 
 if __name__ == "__main__":

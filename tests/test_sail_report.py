@@ -1,0 +1,492 @@
+"""The SAIL long-tail report: every table against a NumPy-loop oracle, the files it writes, the CLI.
+
+The data: N = 100 samples, K = 3 modes, T = 4 steps of 0.5 s (horizons 1 s and 2 s). Ground
+truth moves along +x; modes sit within 1 m of it (no miss) except constructed samples:
+
+* 5: every mode 3 m off at step 1, 0.5 m off at the end (a miss only for the any-step MR);
+* 6: every mode 3 m off throughout (a miss for both criteria);
+* 42: every mode 10 m off (the largest error; the top of ``error_rank`` among evaluated);
+* 7: its last step is invalid; 98: only steps 2-3 valid (out of the 1 s horizon, the top of
+  ``collision_risk`` and the only high-curvature turn); 99: no valid step (never evaluated,
+  though it tops both rankings).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from examples.sail.report import (
+    RunPredictions,
+    compute_tables,
+    horizon_steps,
+    main,
+    write_report,
+)
+from longtail_contrast.metrics import format_table
+
+N, K, T, DT = 100, 3, 4, 0.5
+PERCENTS = (1, 2, 3, 4, 5)
+CATEGORY_NAMES = {
+    0: "Normal",
+    1: "Abrupt Acceleration",
+    2: "Abrupt Deceleration",
+    3: "Abrupt Lane Change",
+    4: "High Curvature Turn",
+}
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def make_run(
+    name: str = "A", worst: int = 42, offset: float = 10.0, stability: tuple = ()
+) -> RunPredictions:
+    """The data of the module docstring; ``worst`` is the sample whose modes are ``offset`` off."""
+    rng = np.random.default_rng(0)
+    speed = rng.uniform(0.5, 2.0, N)
+    future = np.zeros((N, T, 2))
+    future[:, :, 0] = speed[:, None] * np.arange(1, T + 1)
+    offsets = rng.uniform(-0.7, 0.7, (N, K, T, 2))
+    offsets[5] = 0.0
+    offsets[5, :, :, 0] = 0.5
+    offsets[5, :, 1, 0] = 3.0
+    offsets[6] = 0.0
+    offsets[6, :, :, 0] = 3.0
+    offsets[worst] = 0.0
+    offsets[worst, :, :, 0] = offset
+    if worst != 42:  # the other run predicts sample 42 exactly
+        offsets[42] = 0.0
+    positions = future[:, None] + offsets
+    future_valid = np.ones((N, T), dtype=bool)
+    future_valid[7, 3] = False
+    future_valid[98, :2] = False
+    future_valid[99] = False
+    probs = np.stack([rng.permutation([0.5, 0.3, 0.2]) for _ in range(N)])
+    error_rank = rng.permutation(N).astype(float)
+    error_rank[42], error_rank[99] = 500.0, 1000.0
+    risk = rng.uniform(0.0, 1.0, N)
+    risk[13], risk[98], risk[99] = 5.0, 10.0, 20.0
+    categories = np.arange(N) % 4
+    categories[98] = 4
+    history = np.zeros((N, 3, 2))
+    history[:, :, 0] = -speed[:, None] * np.array([2.0, 1.0, 0.0])
+    history_valid = np.ones((N, 3), dtype=bool)
+    history_valid[0, 0] = False
+    neighbours = rng.uniform(-5, 5, (N, 2, 3, 2))
+    neighbours_valid = rng.uniform(size=(N, 2, 3)) > 0.3
+    return RunPredictions(
+        name=name,
+        positions=torch.tensor(positions),
+        probs=torch.tensor(probs),
+        future=torch.tensor(future),
+        future_valid=torch.tensor(future_valid),
+        history=torch.tensor(history),
+        history_valid=torch.tensor(history_valid),
+        neighbours=torch.tensor(neighbours * neighbours_valid[..., None]),
+        neighbours_valid=torch.tensor(neighbours_valid),
+        error_rank=torch.tensor(error_rank),
+        collision_risk=torch.tensor(risk),
+        categories=torch.tensor(categories, dtype=torch.int64),
+        dt=DT,
+        tokens=tuple(f"scene-{i // 10}/sample-{i}" for i in range(N)),
+        stability=stability,
+    )
+
+
+def run_a() -> RunPredictions:
+    return make_run("A", stability=((10, 0.2), (15, 0.8), (20, 0.95)))
+
+
+def run_b() -> RunPredictions:
+    """Sample 42 exact, sample 17 its worst instead (20 m off), no EFC."""
+    return make_run("B", worst=17, offset=20.0)
+
+
+# ---------------------------------------------------------------- the oracle (NumPy loops)
+
+
+def oracle_errors(run: RunPredictions, steps: int, k: int) -> tuple[dict, dict, dict, dict]:
+    """minADE, minFDE, final- and any-step misses per evaluated sample (index -> value)."""
+    pos, probs = run.positions.numpy(), run.probs.numpy()
+    gt, valid = run.future.numpy(), run.future_valid.numpy()
+    ade, fde, final, anywhere = {}, {}, {}, {}
+    for i in range(len(gt)):
+        kept = [t for t in range(steps) if valid[i, t]]
+        if not kept:
+            continue
+        modes = np.argsort(-probs[i])[:k]
+        distances = [[math.dist(pos[i, m, t], gt[i, t]) for t in kept] for m in modes]
+        ade[i] = min(sum(d) / len(d) for d in distances)
+        fde[i] = min(d[-1] for d in distances)
+        final[i] = float(all(d[-1] > 2.0 for d in distances))
+        anywhere[i] = float(all(max(d) > 2.0 for d in distances))
+    return ade, fde, final, anywhere
+
+
+def oracle_subsets(rank: dict, top_only: bool = False) -> dict[str, list[int]]:
+    """Top p % (ceil of p % of the evaluated samples), Rest and All by descending ``rank``."""
+    ordered = sorted(rank, key=lambda i: -rank[i])
+    n = len(ordered)
+    subsets = {f"Top {p}%": ordered[: -(-p * n // 100)] for p in PERCENTS}
+    if not top_only:
+        subsets["Rest"] = ordered[-(-5 * n // 100) :]
+    subsets["All"] = ordered
+    return subsets
+
+
+def assert_table(table: dict, subsets: dict[str, list[int]], ade: dict, fde: dict) -> None:
+    assert list(table) == list(subsets)
+    for name, members in subsets.items():
+        assert table[name]["count"] == len(members)
+        assert table[name]["minADE"] == pytest.approx(np.mean([ade[i] for i in members]))
+        assert table[name]["minFDE"] == pytest.approx(np.mean([fde[i] for i in members]))
+
+
+@pytest.fixture(scope="module")
+def runs() -> list[RunPredictions]:
+    return [run_a(), run_b()]
+
+
+@pytest.fixture(scope="module")
+def tables(runs: list[RunPredictions]) -> dict:
+    return compute_tables(runs)
+
+
+@pytest.fixture(scope="module")
+def report(runs: list[RunPredictions], tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_report(tmp_path_factory.mktemp("report"), runs, "A vs B")
+
+
+# ---------------------------------------------------------------- horizons
+
+
+def test_horizons_are_whole_seconds_and_the_final_step() -> None:
+    assert horizon_steps(0.5, 12) == [(float(s), 2 * s) for s in range(1, 7)]
+    assert horizon_steps(0.4, 12) == [(2.0, 5), (4.0, 10), (4.8, 12)]
+    assert horizon_steps(0.5, 4) == [(1.0, 2), (2.0, 4)]
+    assert horizon_steps(0.5, 1) == [(0.5, 1)]
+    with pytest.raises(ValueError, match="dt"):
+        horizon_steps(0.0, 12)
+    with pytest.raises(ValueError, match="steps"):
+        horizon_steps(0.5, 0)
+
+
+# ---------------------------------------------------------------- the tables
+
+
+def test_overall_by_hand_k1_keeps_the_most_probable_mode_and_mr_criteria_differ() -> None:
+    # sample 0: the most probable mode (index 2) is 2.5 m off, the others exact;
+    # sample 1: every mode 3 m off at step 0 and 0.5 m off afterwards
+    future = torch.zeros(2, 4, 2)
+    positions = torch.zeros(2, 3, 4, 2)
+    positions[0, 2, :, 0] = 2.5
+    positions[1, :, :, 0] = 0.5
+    positions[1, :, 0, 0] = 3.0
+    run = RunPredictions(
+        name="hand",
+        positions=positions,
+        probs=torch.tensor([[0.2, 0.3, 0.5], [0.6, 0.3, 0.1]]),
+        future=future,
+        future_valid=torch.ones(2, 4, dtype=torch.bool),
+        history=torch.zeros(2, 2, 2),
+        history_valid=torch.ones(2, 2, dtype=torch.bool),
+        neighbours=torch.zeros(2, 0, 2, 2),
+        neighbours_valid=torch.zeros(2, 0, 2, dtype=torch.bool),
+        error_rank=torch.tensor([1.0, 2.0]),
+        collision_risk=torch.tensor([0.0, 0.1]),
+        categories=torch.tensor([0, 0]),
+        dt=0.5,
+        tokens=("s0", "s1"),
+    )
+    overall = compute_tables([run])["overall"]["hand"]
+    ade_1 = (2.5 + (3.0 + 3 * 0.5) / 4) / 2
+    assert overall == pytest.approx(
+        {
+            "minADE_1": ade_1,
+            "minFDE_1": (2.5 + 0.5) / 2,
+            "minADE_3": (0.0 + 1.125) / 2,
+            "minFDE_3": (0.0 + 0.5) / 2,
+            "MR_1_final": 0.5,  # sample 0's most probable mode ends 2.5 m off
+            "MR_1_any": 1.0,
+            "MR_3_final": 0.0,
+            "MR_3_any": 0.5,  # sample 1 is 3 m off at step 0
+            "count": 2.0,
+        }
+    )
+
+
+def test_overall_matches_the_oracle(runs: list[RunPredictions], tables: dict) -> None:
+    for run in runs:
+        row = tables["overall"][run.name]
+        # K = 3 caps k = 5 and k = 10
+        errors = {f"{metric}_{k}" for metric in ("minADE", "minFDE") for k in (1, 3)}
+        misses = {f"MR_{k}_{criterion}" for k in (1, 3) for criterion in ("final", "any")}
+        assert set(row) == errors | misses | {"count"}
+        assert row["count"] == 99
+        for k in (1, 3):
+            ade, fde, final, anywhere = oracle_errors(run, T, k)
+            assert row[f"minADE_{k}"] == pytest.approx(np.mean(list(ade.values())))
+            assert row[f"minFDE_{k}"] == pytest.approx(np.mean(list(fde.values())))
+            assert row[f"MR_{k}_final"] == pytest.approx(np.mean(list(final.values())))
+            assert row[f"MR_{k}_any"] == pytest.approx(np.mean(list(anywhere.values())))
+    # misses: 6 and 42 at the end, 5 as well at step 1
+    assert tables["overall"]["A"]["MR_3_final"] == pytest.approx(2 / 99)
+    assert tables["overall"]["A"]["MR_3_any"] == pytest.approx(3 / 99)
+
+
+def test_by_error_ranks_by_the_baseline_error(runs: list[RunPredictions], tables: dict) -> None:
+    rank = {i: float(runs[0].error_rank[i]) for i in range(N) if runs[0].future_valid[i].any()}
+    subsets = oracle_subsets(rank)
+    assert subsets["Top 1%"] == [42]  # 99 ranks higher but has no valid step
+    for run in runs:
+        ade, fde, _, _ = oracle_errors(run, T, K)
+        assert_table(tables["by_error"][run.name], subsets, ade, fde)
+    assert tables["by_error"]["A"]["Top 1%"]["minFDE"] == pytest.approx(10.0)
+    assert tables["by_error"]["B"]["Top 1%"]["minFDE"] == pytest.approx(0.0)
+
+
+def test_by_risk_per_horizon(runs: list[RunPredictions], tables: dict) -> None:
+    assert tables["horizons"] == {"1 s": 2, "2 s": 4}
+    tops = {"1 s": [13], "2 s": [98]}  # 98 has no valid step within 1 s
+    for label, steps in tables["horizons"].items():
+        for run in runs:
+            ade, fde, _, _ = oracle_errors(run, steps, K)
+            subsets = oracle_subsets({i: float(run.collision_risk[i]) for i in ade})
+            assert subsets["Top 1%"] == tops[label]
+            assert_table(tables["by_risk"][label][run.name], subsets, ade, fde)
+    assert tables["by_risk"]["1 s"]["A"]["All"]["count"] == 98
+    assert tables["by_risk"]["2 s"]["A"]["Rest"]["count"] == 94
+
+
+def test_by_category_per_horizon(runs: list[RunPredictions], tables: dict) -> None:
+    for label, steps in tables["horizons"].items():
+        for run in runs:
+            ade, fde, _, _ = oracle_errors(run, steps, K)
+            subsets = {name: [] for name in CATEGORY_NAMES.values()}
+            for i in ade:
+                subsets[CATEGORY_NAMES[int(run.categories[i])]].append(i)
+            subsets["All"] = list(ade)
+            table = tables["by_category"][label][run.name]
+            assert set(table) == set(subsets)
+            for name, members in subsets.items():
+                assert table[name]["count"] == len(members)
+                if members:
+                    assert table[name]["minADE"] == pytest.approx(
+                        np.mean([ade[i] for i in members])
+                    )
+                    assert table[name]["minFDE"] == pytest.approx(
+                        np.mean([fde[i] for i in members])
+                    )
+    # the only turn (98) is out of the 1 s horizon: an empty cell, never a NaN
+    assert tables["by_category"]["1 s"]["A"]["High Curvature Turn"] == {"count": 0.0}
+    assert tables["by_category"]["2 s"]["A"]["High Curvature Turn"]["count"] == 1
+
+
+def test_worst_case_ranks_each_model_by_its_own_error(
+    runs: list[RunPredictions], tables: dict
+) -> None:
+    assert tables["worst_case_k"] == {"A": 3, "B": 3}
+    worst = {}
+    for run in runs:
+        ade, fde, _, _ = oracle_errors(run, T, 3)
+        subsets = oracle_subsets(fde, top_only=True)
+        worst[run.name] = subsets["Top 1%"]
+        assert_table(tables["worst_case"][run.name], subsets, ade, fde)
+    assert worst == {"A": [42], "B": [17]}
+    assert tables["worst_case"]["A"]["Top 1%"]["minFDE"] == pytest.approx(10.0)
+    assert tables["worst_case"]["B"]["Top 1%"]["minADE"] == pytest.approx(20.0)
+
+
+def test_error_curve_reaches_all_at_100_percent(tables: dict) -> None:
+    curve = tables["error_curve"]["A"]
+    assert len(curve) == 100
+    assert curve["Top 1%"]["minFDE"] == pytest.approx(10.0)
+    every = tables["by_error"]["A"]["All"]
+    assert curve["Top 100%"] == pytest.approx({"minFDE": every["minFDE"], "count": every["count"]})
+
+
+# ---------------------------------------------------------------- comparisons and inputs
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda run: replace(run, tokens=tuple(reversed(run.tokens))), "different samples"),
+        (lambda run: replace(run, dt=0.4), "different dt"),
+        (
+            lambda run: replace(
+                run,
+                positions=run.positions[:, :, :3],
+                future=run.future[:, :3],
+                future_valid=run.future_valid[:, :3],
+            ),
+            "horizons",
+        ),
+        (lambda run: replace(run, error_rank=run.error_rank.flip(0)), "error_rank"),
+        (lambda run: replace(run, future=run.future + 1), "ground truth"),
+        (lambda run: replace(run, name="A"), "distinct"),
+    ],
+)
+def test_runs_that_differ_in_their_samples_cannot_be_compared(change, message: str) -> None:
+    first = make_run("A")
+    with pytest.raises(ValueError, match=message):
+        compute_tables([first, change(make_run("B"))])
+
+
+BAD_INPUTS = {
+    "positions with 3 coordinates": lambda r: {"positions": torch.zeros(N, K, T, 3)},
+    "probs of another K": lambda r: {"probs": torch.full((N, K + 1), 1 / (K + 1))},
+    "NaN in the future": lambda r: {
+        "future": r.future.clone().index_fill_(0, torch.tensor([3]), math.nan)
+    },
+    "inf in positions": lambda r: {"positions": r.positions.clone().fill_(math.inf)},
+    "probs summing to 0.9": lambda r: {"probs": r.probs * 0.9},
+    "negative probs": lambda r: {"probs": r.probs * torch.tensor([2.0, -0.5, -0.5])},
+    "integer positions": lambda r: {"positions": r.positions.long()},
+    "float validity": lambda r: {"future_valid": r.future_valid.double()},
+    "unknown category": lambda r: {"categories": r.categories.clone().fill_(7)},
+    "float categories": lambda r: {"categories": r.categories.double()},
+    "neighbours of another T_h": lambda r: {"neighbours": torch.zeros(N, 2, 4, 2)},
+    "error_rank too long": lambda r: {"error_rank": torch.zeros(N + 1)},
+    "tokens too short": lambda r: {"tokens": r.tokens[:-1]},
+    "duplicate tokens": lambda r: {"tokens": ("same",) * N},
+    "zero dt": lambda r: {"dt": 0.0},
+    "NaN dt": lambda r: {"dt": math.nan},
+    "NaN ARI": lambda r: {"stability": ((1, math.nan),)},
+    "empty name": lambda r: {"name": " "},
+    "a list for a tensor": lambda r: {"error_rank": r.error_rank.tolist()},
+}
+
+
+@pytest.mark.parametrize("case", list(BAD_INPUTS))
+def test_bad_inputs_raise_value_errors(case: str) -> None:
+    run = make_run()
+    with pytest.raises(ValueError):
+        replace(run, **BAD_INPUTS[case](run))
+
+
+def test_save_and_load_round_trip(tmp_path: Path) -> None:
+    run = run_a()
+    path = tmp_path / "run" / "predictions.pt"
+    run.save(path)
+    state = torch.load(path, weights_only=True)
+    assert isinstance(state, dict) and state["name"] == "A"
+    loaded = RunPredictions.load(path)
+    for field in ("name", "dt", "tokens", "stability"):
+        assert getattr(loaded, field) == getattr(run, field)
+    for field in ("positions", "probs", "future", "future_valid", "history", "history_valid"):
+        assert torch.equal(getattr(loaded, field), getattr(run, field))
+    for field in ("neighbours", "neighbours_valid", "error_rank", "collision_risk", "categories"):
+        assert torch.equal(getattr(loaded, field), getattr(run, field))
+    torch.save({"model": torch.zeros(1)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="not a RunPredictions"):
+        RunPredictions.load(tmp_path / "other.pt")
+
+
+# ---------------------------------------------------------------- the written report
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as file:
+        return list(csv.DictReader(file))
+
+
+def test_csvs_parse_back_to_the_tables(report: Path, tables: dict) -> None:
+    folder = report.parent / "tables"
+    names = {"overall", "by_error", "by_risk", "by_category", "worst_case", "error_curve"}
+    assert {path.stem for path in folder.glob("*.csv")} == names
+    for path in folder.glob("*.csv"):
+        assert "nan" not in path.read_text().lower()
+
+    def check(row: dict[str, str], cell: dict) -> None:
+        assert int(row["count"]) == cell["count"]
+        if row["value"] == "":
+            assert row["metric"] not in cell and int(row["count"]) == 0
+        else:
+            assert float(row["value"]) == cell[row["metric"]]
+
+    overall = read_csv(folder / "overall.csv")
+    assert len(overall) == 2 * 8
+    for row in overall:
+        assert float(row["value"]) == tables["overall"][row["model"]][row["metric"]]
+    for row in read_csv(folder / "by_error.csv"):
+        check(row, tables["by_error"][row["model"]][row["subset"]])
+    for row in read_csv(folder / "worst_case.csv"):
+        check(row, tables["worst_case"][row["model"]][row["subset"]])
+    rows = read_csv(folder / "by_risk.csv")
+    assert list(rows[0]) == [
+        "horizon_s",
+        "steps",
+        "model",
+        "subset",
+        "metric",
+        "k",
+        "value",
+        "count",
+    ]
+    assert len(rows) == 2 * 2 * 7 * 2  # horizons × models × subsets × metrics
+    for row in rows:
+        check(row, tables["by_risk"][f"{row['horizon_s']} s"][row["model"]][row["subset"]])
+    rows = read_csv(folder / "by_category.csv")
+    empty = [row for row in rows if row["value"] == ""]
+    assert {(row["horizon_s"], row["category"]) for row in empty} == {("1", "High Curvature Turn")}
+    for row in rows:
+        check(row, tables["by_category"][f"{row['horizon_s']} s"][row["model"]][row["category"]])
+    curve = read_csv(folder / "error_curve.csv")
+    assert [int(row["top_percent"]) for row in curve[:100]] == list(range(1, 101))
+
+
+def test_report_md_holds_the_tables_and_links(report: Path, tables: dict) -> None:
+    text = report.read_text()
+    assert text.startswith("# A vs B\n")
+    assert "nan" not in text.lower()
+    for section in ("Table 2", "Table 3", "Table 4", "Table 5", "Table 6", "Fig. 7"):
+        assert f"({section})" in text
+    assert format_table(tables["by_error"]) in text
+    assert format_table(tables["worst_case"]) in text
+    assert "| Horizon | Model | Top 1% |" in text
+    turn = list(tables["by_category"]["1 s"]["A"]).index("High Curvature Turn")
+    states = text.split("## By driving state")[1].splitlines()
+    row = next(line for line in states if line.startswith("| 1 s | A |"))
+    assert row.split(" | ")[2 + turn] == "-"
+    overall = tables["overall"]["A"]
+    assert f"| A | 99 | {overall['minADE_1']:.2f} | {overall['minADE_3']:.2f} |" in text
+    assert "Samples per subset: Top 1% 1, Top 2% 2" in text
+    for plot in ("error_vs_tail", "efc_stability", "risk_horizon_heatmap", "worst_cases"):
+        assert f"(plots/{plot}.png)" in text
+
+
+def test_plots_are_valid_pngs(report: Path) -> None:
+    plots = sorted(path.name for path in (report.parent / "plots").iterdir())
+    expected = ["efc_stability.png", "error_vs_tail.png", "risk_horizon_heatmap.png"]
+    assert plots == [*expected, "worst_cases.png"]
+    for name in plots:
+        data = (report.parent / "plots" / name).read_bytes()
+        assert data.startswith(PNG_MAGIC) and len(data) > 10_000
+
+
+def test_a_single_run_without_efc_skips_the_stability_plot(tmp_path: Path) -> None:
+    path = write_report(tmp_path, [run_b()], "B alone")
+    text = path.read_text()
+    assert "No run has EFC stability records" in text
+    assert "(plots/efc_stability.png)" not in text
+    assert not (tmp_path / "plots" / "efc_stability.png").exists()
+    assert (tmp_path / "plots" / "risk_horizon_heatmap.png").read_bytes().startswith(PNG_MAGIC)
+
+
+def test_cli_compares_two_saved_runs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    run_a().save(tmp_path / "sail" / "predictions.pt")
+    run_b().save(tmp_path / "baseline.pt")
+    out = tmp_path / "report"
+    arguments = [str(tmp_path / "sail"), str(tmp_path / "baseline.pt"), "--out", str(out)]
+    main([*arguments, "--title", "SAIL vs baseline"])
+    text = (out / "report.md").read_text()
+    assert text.startswith("# SAIL vs baseline") and "| B |" in text
+    assert str(out / "report.md") in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([str(tmp_path / "missing"), "--out", str(out)])
