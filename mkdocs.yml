@@ -50,5 +50,10 @@ nav:
       - Attribute heads: components/heads.md
       - Augmentation: components/augment.md
       - Metrics and tables: components/metrics.md
+  - Examples:
+      - The SAIL example: examples/index.md
+      - Model and losses: examples/model.md
+      - Data: examples/data.md
+      - Report: examples/report.md
   - Performance: performance.md
   - API reference: api.md

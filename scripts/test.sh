@@ -8,18 +8,32 @@ echo "== ruff"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 
-echo "== pytest"
-set +e
-.venv/bin/python -m pytest "$@"
-status=$?
-set -e
-if [ "$status" -eq 5 ]; then
-  echo "pytest collected no tests: that is a failure" >&2
+run_pytest() {
+  # pytest's exit code 5 means it collected no tests: that is a failure too
+  set +e
+  "$@"
+  local status=$?
+  set -e
+  if [ "$status" -eq 5 ]; then
+    echo "pytest collected no tests: that is a failure" >&2
+    exit 1
+  fi
+  if [ "$status" -ne 0 ]; then
+    exit "$status"
+  fi
+}
+
+echo "== pytest (numpy 1.26, with nuscenes-devkit)"
+run_pytest .venv/bin/python -m pytest "$@"
+
+# nuscenes-devkit pins numpy<2; the library itself must also work on numpy 2.x
+echo "== pytest (numpy 2, without nuscenes-devkit)"
+source scripts/_env.sh .venv-numpy2 dev
+.venv-numpy2/bin/python -c "import numpy, sys; sys.exit(numpy.__version__ < '2')" || {
+  echo ".venv-numpy2 does not have numpy 2" >&2
   exit 1
-fi
-if [ "$status" -ne 0 ]; then
-  exit "$status"
-fi
+}
+run_pytest .venv-numpy2/bin/python -m pytest -q -p no:cacheprovider "$@"
 
 echo "== mkdocs build --strict"
 export NO_MKDOCS_2_WARNING=1  # mkdocs-material end-of-life banner

@@ -250,6 +250,22 @@ def test_by_error_ranks_by_the_baseline_error(runs: list[RunPredictions], tables
     assert tables["by_error"]["B"]["Top 1%"]["minFDE"] == pytest.approx(0.0)
 
 
+def test_by_error_over_a_shorter_horizon(runs: list[RunPredictions]) -> None:
+    """The paper's Table 2 reads 2 s of a 6 s prediction on nuScenes: ``error_horizon``."""
+    tables = compute_tables(runs, error_horizon=1.0)
+    assert tables["error_steps"] == 2 and tables["error_horizon"] == "1 s"
+    for run in runs:
+        ade, fde, _, _ = oracle_errors(run, 2, K)
+        subsets = oracle_subsets({i: float(run.error_rank[i]) for i in ade})
+        assert_table(tables["by_error"][run.name], subsets, ade, fde)
+    full = compute_tables(runs)
+    assert full["error_steps"] == T
+    assert tables["by_error"]["A"]["All"]["minFDE"] != full["by_error"]["A"]["All"]["minFDE"]
+    for bad in (0.0, 0.7, 2.5, -1.0):
+        with pytest.raises(ValueError, match="error_horizon"):
+            compute_tables(runs, error_horizon=bad)
+
+
 def test_by_risk_per_horizon(runs: list[RunPredictions], tables: dict) -> None:
     assert tables["horizons"] == {"1 s": 2, "2 s": 4}
     tops = {"1 s": [13], "2 s": [98]}  # 98 has no valid step within 1 s

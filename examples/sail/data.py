@@ -191,13 +191,19 @@ def to_frame(points: Tensor, origin: Tensor, heading: Tensor) -> Tensor:
 
 
 def keep_nearest(
-    track: Tensor, track_valid: Tensor, others: Tensor, others_valid: Tensor, count: int
+    track: Tensor,
+    track_valid: Tensor,
+    others: Tensor,
+    others_valid: Tensor,
+    count: int,
+    observed: int,
 ) -> tuple[Tensor, Tensor]:
-    """Keep the ``count`` neighbours that come closest to the target over the window.
+    """Keep the ``count`` neighbours that came closest to the target while it was observed.
 
-    The closest approach decides both what the model should attend to and what drives the
-    collision risk, so dropping the far ones changes neither much while it bounds the cost
-    of a crowded scene (ETH/UCY's univ has up to 92 pedestrians in a window).
+    Only the observed steps rank them: the choice is part of the model's input, so it must
+    not depend on the future. Near agents are what the model should attend to and what
+    drives the collision risk, so dropping the far ones changes little while it bounds the
+    cost of a crowded scene (ETH/UCY's univ has up to 92 pedestrians in a window).
 
     Parameters
     ----------
@@ -207,6 +213,8 @@ def keep_nearest(
         ``(N, A, T, 2)`` and ``(N, A, T)``: its neighbours.
     count : int
         How many to keep (>= 0).
+    observed : int
+        The number of observed steps, ``T_h`` (the first ones of ``T``).
 
     Returns
     -------
@@ -215,14 +223,11 @@ def keep_nearest(
     """
     if count < 0:
         raise ValueError(f"count must be >= 0, got {count}")
-    if others.shape[1] <= count:
-        return others, others_valid
-    distance = torch.linalg.vector_norm(others - track.unsqueeze(1), dim=-1)
-    both = others_valid & track_valid.unsqueeze(1)
-    closest = torch.where(both, distance, torch.inf).amin(dim=-1)  # (N, A)
-    # a neighbour never seen at a step the target is seen ranks by its own positions' norm
-    fallback = torch.where(others_valid, distance, torch.inf).amin(dim=-1)
-    closest = torch.where(torch.isinf(closest), fallback + 1e6, closest)
+    seen = others_valid[:, :, :observed] & track_valid[:, None, :observed]
+    gap = others[:, :, :observed] - track[:, None, :observed]
+    distance = torch.linalg.vector_norm(gap, dim=-1)
+    closest = torch.where(seen, distance, torch.inf).amin(dim=-1)  # (N, A)
+    # neighbours not seen yet (they appear in the future) come last, in their given order
     order = closest.argsort(dim=1, stable=True)[:, :count]
     pick = order[:, :, None, None].expand(-1, -1, *others.shape[2:])
     return others.gather(1, pick), others_valid.gather(1, pick[..., 0])

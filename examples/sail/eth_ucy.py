@@ -89,7 +89,7 @@ class TrajectoryWindows:
         track = torch.cat([local.history, local.future], dim=1)
         track_valid = torch.ones(track.shape[:2], dtype=torch.bool)
         neighbours, neighbours_valid = keep_nearest(
-            track, track_valid, local.neighbours, local.neighbours_valid, max_neighbours
+            track, track_valid, local.neighbours, local.neighbours_valid, max_neighbours, OBSERVED
         )
         tokens = tuple(
             f"{name}:{frame}:{agent}"

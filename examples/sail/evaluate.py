@@ -104,6 +104,7 @@ def evaluate_run(
     state = load_checkpoint(run / CHECKPOINT)
     config = TrainConfig.from_dict(state["config"])
     flags = json.loads((run / "run.json").read_text())
+    eval_split = eval_split or flags.get("eval_split")
     args = argparse.Namespace(
         source=flags["source"],
         dataroot=Path(flags["dataroot"]) if "dataroot" in flags else None,
@@ -119,10 +120,12 @@ def evaluate_run(
     data = prepare(samples, fde)
     model = SAILPredictor(config.model)
     model.load_state_dict(state["model"])
-    ours = model_run(run_name(config), model, data, state)
+    ours = model_run(flags.get("name") or run_name(config), model, data, state)
     ours.save(run / "predictions.pt")
     title = f"SAIL on {args.source} ({'test' if args.source == 'eth_ucy' else 'validation'})"
-    return write_report(run / "report", [ours, baseline_run(data)], title)
+    # Table 2 reads 2 s of prediction on nuScenes and the whole 4.8 s on ETH/UCY (paper)
+    error_horizon = 2.0 if args.source == "nuscenes" else None
+    return write_report(run / "report", [ours, baseline_run(data)], title, error_horizon)
 
 
 def main(argv: list[str] | None = None) -> None:

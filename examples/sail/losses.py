@@ -1,4 +1,4 @@
-r"""The SAIL task loss $L_{task} = L_{target} + L_{reg} + L_{cls}$ (SAIL §3.9).
+r"""The SAIL task loss $L_{task} = L_{target} + L_{reg} + L_{cls}$ (SAIL §3.10).
 
 The best mode $k^*$ of each sample is the one with the lowest average displacement error over
 its valid future steps, chosen without gradient. Then, per sample,

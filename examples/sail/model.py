@@ -1,4 +1,4 @@
-r"""The reference SAIL trajectory predictor (SAIL §3.5, §3.6 and §3.8; DESIGN §5).
+r"""The reference SAIL trajectory predictor (SAIL §3.5 and §3.9; DESIGN §5).
 
 Pipeline, all in the target's agent frame (origin at its current position, heading along +x):
 
@@ -13,7 +13,9 @@ Pipeline, all in the target's agent frame (origin at its current position, headi
 4. `longtail_contrast.AttributeHeads` → $F_{fused}$ (or $F_{fused} = F_{context}$).
 5. GRU decoder: $h_0 = F_{fused, k}$, inputs the learnable step queries $z_t$,
    $h_t = \mathrm{GRU}(h_{t-1}, z_t)$; $\phi_{MLP}(h_t, h_0)$ → Laplace location and scale per
-   step, an MLP of $h_0$ → the mode logit.
+   step, and an MLP of $(h_T, h_0)$ → the mode logit $\pi^k$: the paper's
+   $(c^k_t, s^k_t), \pi^k = \phi_{MLP}(h_t, h_0)$ with $\pi$ read once, from the last step,
+   whose state summarises the whole mode.
 
 Only the observed part of the neighbour tracks (the first ``history_steps`` steps) is ever an
 input; a longer ``neighbours`` tensor (e.g. ETH/UCY's whole 20-step window) is cut to it.
@@ -317,7 +319,7 @@ class SAILPredictor(nn.Module):
         nn.init.trunc_normal_(self.step_queries, std=0.02)
         self.decoder = nn.GRU(d, d, batch_first=True)
         self.output_head = _mlp(2 * d, 2 * d, 4)  # phi_MLP(h_t, h_0) -> (dc, s)
-        self.mode_head = _mlp(d, d, 1)  # pi from h_0
+        self.mode_head = _mlp(2 * d, d, 1)  # pi from (h_T, h_0)
 
     def forward(
         self,
@@ -386,7 +388,7 @@ class SAILPredictor(nn.Module):
         params = self.output_head(torch.cat([h, h0.unsqueeze(1).expand(-1, t, -1)], dim=-1))
         loc = params[..., :2].cumsum(dim=1).view(n, k, t, 2)
         scale = (F.softplus(params[..., 2:]) + _SCALE_FLOOR).view(n, k, t, 2)
-        logits = self.mode_head(h0).view(n, k)
+        logits = self.mode_head(torch.cat([h[:, -1], h0], dim=-1)).view(n, k)
         return SAILOutput(loc, scale, logits, fused.mean(dim=1), values)
 
     @torch.no_grad()

@@ -315,7 +315,9 @@ def horizon_steps(dt: float, steps: int) -> list[tuple[float, int]]:
     return horizons
 
 
-def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
+def compute_tables(
+    runs: Sequence[RunPredictions], error_horizon: float | None = None
+) -> dict[str, Any]:
     """All of the report's tables, the models side by side.
 
     Parameters
@@ -324,6 +326,10 @@ def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
         One or more runs on the same samples: equal tokens, dt, T, ground truth and
         attributes (the tails are those of the first run's ``error_rank`` and
         ``collision_risk``); names must be distinct.
+    error_horizon : float, optional
+        Seconds of prediction that Table 2 (``by_error`` and ``error_curve``) evaluates: the
+        paper uses 2 s on nuScenes and the full 4.8 s on ETH/UCY. ``None``: the full horizon.
+        Must be a whole number of steps, at most ``T * dt``.
 
     Returns
     -------
@@ -337,7 +343,8 @@ def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
         * ``"overall"`` (Table 6): name → ``{"minADE_k", "minFDE_k", "MR_k_final",
           "MR_k_any", "count"}`` for k in 1, 5, 10 capped at K;
         * ``"by_error"`` (Table 2): name → table over Top 1–5 % / Rest / All by ``error_rank``
-          (all K modes, full horizon);
+          (all K modes, over the first ``error_steps`` steps);
+        * ``"error_steps"``, ``"error_horizon"``: that horizon as steps and its label;
         * ``"by_risk"`` (Table 3): horizon label → name → table by ``collision_risk`` over the
           first steps of the horizon;
         * ``"by_category"`` (Table 4): horizon label → name → category → metrics, for every
@@ -353,6 +360,9 @@ def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
     evaluated = first.future_valid.any(dim=1)
     horizons = {f"{seconds:g} s": count for seconds, count in horizon_steps(first.dt, steps)}
     full = {run.name: _errors(run, steps) for run in runs}
+    error_steps = _error_steps(error_horizon, first.dt, steps)
+    table2 = {run.name: _errors(run, error_steps) for run in runs}
+    table2_valid = first.future_valid[:, :error_steps].any(dim=1)
 
     by_risk: dict[str, dict[str, Table]] = {}
     by_category: dict[str, dict[str, Table]] = {}
@@ -379,9 +389,9 @@ def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
     )
     curves = {
         name: long_tail_table(
-            {"minFDE": errors["minFDE"]}, first.error_rank, CURVE_PERCENTS, evaluated
+            {"minFDE": errors["minFDE"]}, first.error_rank, CURVE_PERCENTS, table2_valid
         )
-        for name, errors in full.items()
+        for name, errors in table2.items()
     }
     return {
         "models": [run.name for run in runs],
@@ -392,9 +402,11 @@ def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
         "num_evaluated": int(evaluated.sum()),
         "horizons": horizons,
         "overall": {run.name: _overall(run, evaluated) for run in runs},
+        "error_steps": error_steps,
+        "error_horizon": f"{round(error_steps * first.dt, 6):g} s",
         "by_error": {
-            name: long_tail_table(errors, first.error_rank, PERCENTS, evaluated)
-            for name, errors in full.items()
+            name: long_tail_table(errors, first.error_rank, PERCENTS, table2_valid)
+            for name, errors in table2.items()
         },
         "by_risk": by_risk,
         "by_category": by_category,
@@ -409,6 +421,19 @@ def compute_tables(runs: Sequence[RunPredictions]) -> dict[str, Any]:
             for name, table in curves.items()
         },
     }
+
+
+def _error_steps(error_horizon: float | None, dt: float, steps: int) -> int:
+    """The step count of Table 2's horizon (see `compute_tables`)."""
+    if error_horizon is None:
+        return steps
+    count = round(float(error_horizon) / dt)
+    if not (1 <= count <= steps and math.isclose(count * dt, float(error_horizon))):
+        raise ValueError(
+            f"error_horizon must be a whole number of {dt:g} s steps in (0, {steps * dt:g}] s, "
+            f"got {error_horizon}"
+        )
+    return count
 
 
 def _check_comparable(runs: Sequence[RunPredictions]) -> list[RunPredictions]:
@@ -486,7 +511,12 @@ def _means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
     return (row if count else {}) | {"count": float(count)}
 
 
-def write_report(out: str | Path, runs: Sequence[RunPredictions], title: str) -> Path:
+def write_report(
+    out: str | Path,
+    runs: Sequence[RunPredictions],
+    title: str,
+    error_horizon: float | None = None,
+) -> Path:
     """Write the report: ``report.md``, ``tables/*.csv`` and ``plots/*.png`` under ``out``.
 
     Parameters
@@ -498,6 +528,8 @@ def write_report(out: str | Path, runs: Sequence[RunPredictions], title: str) ->
         are about (put SAIL first, the baseline second).
     title : str
         The report's heading.
+    error_horizon : float, optional
+        Table 2's horizon in seconds (see `compute_tables`).
 
     Returns
     -------
@@ -505,7 +537,7 @@ def write_report(out: str | Path, runs: Sequence[RunPredictions], title: str) ->
         ``out/report.md``.
     """
     runs = list(runs)
-    tables = compute_tables(runs)
+    tables = compute_tables(runs, error_horizon)
     out = Path(out)
     (out / "tables").mkdir(parents=True, exist_ok=True)
     (out / "plots").mkdir(parents=True, exist_ok=True)
@@ -531,7 +563,6 @@ def _markdown(title: str, tables: Mapping[str, Any], plots: Mapping[str, Path | 
     models = tables["models"]
     modes = ", ".join(f"{_escape(name)} K = {tables['modes'][name]}" for name in models)
     horizons = ", ".join(f"{label} ({count} steps)" for label, count in tables["horizons"].items())
-    final = list(tables["horizons"])[-1]
     first = _escape(models[0])
     heatmap = (
         f"{first} minus {_escape(models[1])}: negative cells are where {first} is better."
@@ -552,8 +583,9 @@ def _markdown(title: str, tables: Mapping[str, Any], plots: Mapping[str, Path | 
         _overall_markdown(tables["overall"]),
         "## By prediction error (Table 2)",
         f"The samples ranked by y_e, the baseline's per-sample minFDE: Top p % are the p % the "
-        f"baseline predicts worst, Rest the others. minADE/minFDE of all K modes over the full "
-        f"horizon ({final}). A model that handles the long tail keeps the Top columns low, not "
+        f"baseline predicts worst, Rest the others. minADE/minFDE of all K modes over the first "
+        f"{tables['error_horizon']} of prediction (the paper: 2 s on nuScenes, the full 4.8 s on "
+        f"ETH/UCY). A model that handles the long tail keeps the Top columns low, not "
         f"only All. The plot sweeps the tail size from 1 % to 100 % (= All).",
         _sizes(next(iter(tables["by_error"].values()))),
         _format({name: tables["by_error"][name] for name in models}),
@@ -920,13 +952,20 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, help="the report folder")
     parser.add_argument("--title", default="SAIL long-tail evaluation")
+    parser.add_argument(
+        "--error-horizon",
+        type=float,
+        default=None,
+        help="seconds that the prediction-error table evaluates (default: the full horizon)",
+    )
     args = parser.parse_args(argv)
     paths = [run / PREDICTIONS if run.is_dir() else run for run in args.runs]
     for path in paths:
         if not path.is_file():
             parser.error(f"{path} does not exist")
     try:
-        report = write_report(args.out, [RunPredictions.load(path) for path in paths], args.title)
+        runs = [RunPredictions.load(path) for path in paths]
+        report = write_report(args.out, runs, args.title, args.error_horizon)
     except ValueError as error:
         parser.error(str(error))
     print(report)

@@ -62,7 +62,9 @@ class TrainConfig:
     """Everything a run depends on (saved in the checkpoint); defaults are the paper's.
 
     ``agta``, ``adp``, ``amcl``, ``efc`` and ``fdcl`` switch the long-tail parts on; each
-    ``False`` is one ablation of the paper's Table 8.
+    ``False`` is one ablation of the paper's Table 8. ``max_simplify`` and ``max_shift`` (m)
+    scale the augmenter to the agents: the vehicle defaults, and 0.2 / 0.3 for pedestrians.
+    ``workers`` does not change the results.
     """
 
     epochs: int = 120
@@ -76,6 +78,8 @@ class TrainConfig:
     queue_size: int = 4096
     num_negatives: int = 256
     momentum: tuple[float, float] = (0.95, 0.999)
+    max_simplify: float = 0.5
+    max_shift: float = 1.0
     agta: bool = True
     adp: bool = True
     amcl: bool = True
@@ -135,7 +139,9 @@ class Trainer:
         self.key_model = MomentumEncoder(
             self.model, CosineMomentumSchedule(base, final, total=config.epochs)
         )
-        self.augmenter = AttributeGuidedAugmenter()
+        self.augmenter = AttributeGuidedAugmenter(
+            max_simplify=config.max_simplify, max_shift=config.max_shift
+        )
         parameters = list(self.model.parameters()) + list(self.augmenter.parameters())
         self.optimizer = torch.optim.Adam(parameters, lr=config.lr)
         dim = config.model.dim
@@ -273,7 +279,9 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--dataroot", type=Path, help="nuScenes folder (tables and maps/)")
     group.add_argument("--version", default="v1.0-mini")
     group.add_argument("--train-split", default=None, help="default: mini_train / train")
-    group.add_argument("--eval-split", default=None, help="default: mini_val / test")
+    group.add_argument(
+        "--eval-split", default=None, help="default: mini_val, val (trainval) or test (ETH/UCY)"
+    )
     group.add_argument("--root", type=Path, help="ETH/UCY folder with eth/, hotel/, ...")
     group.add_argument("--scene", default="eth", help="the left-out ETH/UCY scene")
     group.add_argument("--max-neighbours", type=int, default=16)
@@ -323,8 +331,15 @@ def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) 
     trainer = Trainer(config, data)
     if resume and (out / CHECKPOINT).exists():
         state = load_checkpoint(out / CHECKPOINT)
-        if state["config"] != asdict(config):
-            raise SystemExit(f"{out / CHECKPOINT} was written with another configuration")
+        saved, wanted = dict(state["config"]), asdict(config)
+        saved.pop("workers", None)
+        wanted.pop("workers")
+        if saved != wanted:
+            changed = sorted(key for key in wanted if saved.get(key) != wanted[key])
+            raise SystemExit(
+                f"{out / CHECKPOINT} was trained with other settings ({', '.join(changed)}): "
+                f"delete it or choose another --out"
+            )
         trainer.load_state_dict(state)
         print(f"resumed at epoch {trainer.epoch}")
     while trainer.epoch < config.epochs:
@@ -348,6 +363,9 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     group.add_argument("--seed", type=int, default=0)
     group.add_argument("--workers", type=int, default=0, help="DataLoader workers (spawn)")
     group.add_argument("--out", type=Path, default=Path("runs/sail"))
+    group.add_argument(
+        "--name", default=None, help="the run's name in reports (default: SAIL w/o <parts off>)"
+    )
     group.add_argument("--resume", action="store_true")
     for part in PARTS:
         group.add_argument(f"--no-{part}", dest=part, action="store_false")
@@ -355,7 +373,10 @@ def build_parser(description: str) -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainConfig:
+    pedestrians = args.source == "eth_ucy"
     return TrainConfig(
+        max_simplify=0.2 if pedestrians else 0.5,
+        max_shift=0.3 if pedestrians else 1.0,
         epochs=args.epochs,
         batch_size=args.batch_size,
         lr=args.lr,
