@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from examples.sail.traffic_world import (
+from .traffic_world import (
     LANE_WIDTH,
     Lane,
     RoadNetwork,
