@@ -114,3 +114,17 @@ def test_a_truncated_checkpoint_is_never_loaded_as_good(tmp_path: Path) -> None:
     path.write_bytes(whole[: len(whole) // 2])
     with pytest.raises(RuntimeError, match="not a readable checkpoint"):
         load_checkpoint(path)
+
+
+def test_spawned_dataloader_workers_give_the_same_training(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
+    in_process = Trainer(config(), data)
+    in_process.train_epoch()
+    with_workers = config()
+    with_workers.workers = 1  # a spawned process assembles the batches
+    spawned = Trainer(with_workers, data)
+    spawned.train_epoch()
+    for a, b in zip(
+        in_process.model.state_dict().values(), spawned.model.state_dict().values(), strict=True
+    ):
+        assert torch.equal(a, b)

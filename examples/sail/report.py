@@ -919,13 +919,18 @@ def _plot_worst_cases(path: Path, run: RunPredictions) -> Path:
         ax.plot(*_xy(future), color="tab:green", marker=".", label="ground truth")
         ax.set_aspect("equal", adjustable="datalim")
         ax.grid(alpha=0.3)
-        ax.set_title(f"{run.tokens[index]}\nminFDE {float(fde[index]):.2f} m", fontsize=8)
+        ax.set_title(f"{_short(run.tokens[index])}\nminFDE {float(fde[index]):.2f} m", fontsize=8)
     for ax in axes[len(scenes) :]:
         ax.set_axis_off()
     if scenes:
         axes[0].legend(fontsize=7)
     figure.suptitle(f"Worst scenes of {run.name} (agent frame, metres)")
     return _save(figure, path)
+
+
+def _short(token: str, keep: int = 24) -> str:
+    """A token short enough for a subplot title: its start and end (nuScenes ids are 65 chars)."""
+    return token if len(token) <= keep else f"{token[: keep // 2]}…{token[-keep // 2 :]}"
 
 
 def _xy(points: Tensor) -> tuple[np.ndarray, np.ndarray]:
