@@ -33,20 +33,18 @@ def devkit(metric: object, pred: torch.Tensor, gt: torch.Tensor, probs: torch.Te
     return np.stack(rows)
 
 
-def test_min_ade_k(predictions: tuple[torch.Tensor, ...]) -> None:
+@pytest.mark.parametrize(
+    ("devkit_metric", "ours"), [("MinADEK", min_ade), ("MinFDEK", min_fde)], ids=["ade", "fde"]
+)
+def test_min_displacement_k(
+    predictions: tuple[torch.Tensor, ...], devkit_metric: str, ours: object
+) -> None:
     pred, gt, probs = predictions
-    expected = devkit(metrics.MinADEK(KS, [metrics.RowMean()]), pred, gt, probs)
+    metric = getattr(metrics, devkit_metric)(KS, [metrics.RowMean()])
+    expected = devkit(metric, pred, gt, probs)
     for column, k in enumerate(KS):
-        ours = min_ade(pred, gt, probs=probs, k=k).numpy()
-        np.testing.assert_allclose(ours, expected[:, column], rtol=1e-12, atol=1e-12)
-
-
-def test_min_fde_k(predictions: tuple[torch.Tensor, ...]) -> None:
-    pred, gt, probs = predictions
-    expected = devkit(metrics.MinFDEK(KS, [metrics.RowMean()]), pred, gt, probs)
-    for column, k in enumerate(KS):
-        ours = min_fde(pred, gt, probs=probs, k=k).numpy()
-        np.testing.assert_allclose(ours, expected[:, column], rtol=1e-12, atol=1e-12)
+        values = ours(pred, gt, probs=probs, k=k).numpy()
+        np.testing.assert_allclose(values, expected[:, column], rtol=1e-12, atol=1e-12)
 
 
 def test_miss_rate_top_k_is_the_any_step_criterion(predictions: tuple[torch.Tensor, ...]) -> None:
