@@ -249,6 +249,10 @@ class LongTailAttributes:
     values: Tensor
     categories: Tensor
 
+    def select(self, indices: Tensor) -> LongTailAttributes:
+        """The attributes of the samples at ``indices``."""
+        return LongTailAttributes(self.values[indices], self.categories[indices])
+
     @property
     def prediction_error(self) -> Tensor:
         return self.values[:, 0]

@@ -64,7 +64,8 @@ class TrainConfig:
     ``agta``, ``adp``, ``amcl``, ``efc`` and ``fdcl`` switch the long-tail parts on; each
     ``False`` is one ablation of the paper's Table 8. ``max_simplify`` and ``max_shift`` (m)
     scale the augmenter to the agents: the vehicle defaults, and 0.2 / 0.3 for pedestrians.
-    ``workers`` does not change the results.
+    ``workers`` does not change the results. ``samples_per_epoch`` caps an epoch to a fresh
+    random subset of that many samples (``None``: all of them), to fit a CPU budget.
     """
 
     epochs: int = 120
@@ -86,6 +87,7 @@ class TrainConfig:
     efc: bool = True
     fdcl: bool = True
     workers: int = 0
+    samples_per_epoch: int | None = None
     model: SAILConfig = field(default_factory=SAILConfig)
 
     @classmethod
@@ -105,6 +107,10 @@ class Prepared:
 
     def __len__(self) -> int:
         return len(self.samples)
+
+    def select(self, indices: Tensor) -> Prepared:
+        """The samples at ``indices`` with their attributes."""
+        return Prepared(self.samples.select(indices), self.attributes.select(indices))
 
 
 def prepare(samples: AgentSamples, baseline_fde: Tensor | None = None) -> Prepared:
@@ -190,6 +196,7 @@ class Trainer:
         self.model.train()
         self.augmenter.train()
         order = torch.randperm(len(self.train), generator=self.generator)
+        order = order[: config.samples_per_epoch]
         batches = list(order.split(config.batch_size))
         loader = DataLoader(
             _Batches(self.train),

@@ -1,0 +1,325 @@
+"""ETH/UCY leave-one-scene-out: SAIL, its Table 8 ablations, the plain predictor, constant velocity.
+
+``python -m examples.sail.eth_ucy_benchmark --root PATH/TO/eth_ucy --out runs/eth_ucy``
+
+For each of the five scenes, every variant trains on the scene's ``train`` split, keeps the
+epoch with the lowest best-of-20 minFDE on (a fixed subset of) ``val`` and is evaluated on
+``test``: 8 observed → 12 predicted steps at 0.4 s, best-of-20 minADE/minFDE per sample.
+
+Variants (the paper's Table 8 letters): ``F`` full SAIL; ``A`` without AGTA (the augmenter's
+policy stays uniform: one random strategy per sample); ``B`` without attribute supervision;
+``C`` without AMCL; ``D`` static clustering (EFC once after the warm-up); ``E`` without FDCL;
+``0`` the plain predictor (no attribute heads, no augmentation, no contrastive loss); ``cv1``
+constant velocity; ``cv20`` sampled constant velocity (the last velocity turned by an angle
+drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
+
+Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test errors,
+the selected epoch, its validation error, the training time), written atomically, so an
+interrupted benchmark resumes where it stopped; ``--report`` then (re)writes the tables from
+whatever is cached: ``eth_ucy.csv`` (one row per scene, variant, seed, ranking and subset)
+and ``eth_ucy_tables.md``. Two rankings define the tails: ``cv`` (constant velocity's FDE)
+and ``plain`` (variant 0's FDE with the same seed).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import math
+import os
+import statistics
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from longtail_contrast.metrics import long_tail_table, min_ade, min_fde
+
+from .baselines import constant_velocity
+from .eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource
+from .evaluate import predict
+from .model import SAILConfig
+from .train import Prepared, TrainConfig, Trainer, prepare
+
+TRAINED = ("0", "F", "A", "B", "C", "D", "E")
+BASELINES = ("cv1", "cv20")
+PARTS_OFF = {
+    "0": {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False},
+    "F": {},
+    "A": {"agta": False},
+    "B": {"adp": False},
+    "C": {"amcl": False},
+    "D": {"efc": False},
+    "E": {"fdcl": False},
+}
+SUBSETS = ("Top 1%", "Top 2%", "Top 3%", "Top 4%", "Top 5%", "Rest", "All")
+CV_ANGLE_STD = math.radians(25.0)
+MODES = 20
+
+
+@dataclass(frozen=True)
+class Budget:
+    """What one trained run may spend (the paper: 120 epochs of every window, on a GPU)."""
+
+    epochs: int = 8
+    samples_per_epoch: int = 2048
+    warmup_epochs: int = 2
+    recluster_every: int = 2
+    val_samples: int = 2000
+    max_neighbours: int = 16
+
+
+def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
+    """The training configuration of one variant: the paper's defaults within the budget."""
+    model = SAILConfig(
+        num_modes=MODES,
+        history_steps=OBSERVED,
+        future_steps=FUTURE,
+        use_attribute_heads=variant != "0",
+    )
+    config = TrainConfig(
+        epochs=budget.epochs,
+        seed=seed,
+        warmup_epochs=budget.warmup_epochs,
+        recluster_every=budget.recluster_every,
+        samples_per_epoch=budget.samples_per_epoch,
+        max_simplify=0.2,  # pedestrian scale, see the augmentation docs
+        max_shift=0.3,
+        model=model,
+    )
+    return replace(config, **PARTS_OFF[variant])
+
+
+def best_of_k(model: torch.nn.Module, data: Prepared) -> tuple[Tensor, Tensor]:
+    """``(N,)`` minADE and minFDE over all modes, per sample."""
+    positions, _ = predict(model, data)
+    future, valid = data.samples.future, data.samples.future_valid
+    return min_ade(positions, future, valid), min_fde(positions, future, valid)
+
+
+def constant_velocity_errors(data: Prepared, samples: int, seed: int) -> tuple[Tensor, Tensor]:
+    """Best-of-``samples`` errors of constant velocity; ``samples > 1`` turns the velocity by
+    angles drawn from N(0, 25°) (the first sample keeps it)."""
+    history, future = data.samples.history, data.samples.future
+    straight = constant_velocity(history, FUTURE, data.samples.history_valid)  # (N, 1, T, 2)
+    generator = torch.Generator().manual_seed(seed)
+    angles = CV_ANGLE_STD * torch.randn(len(data), samples, generator=generator)
+    angles[:, 0] = 0.0
+    cos, sin = torch.cos(angles)[..., None], torch.sin(angles)[..., None]
+    offset = straight - history[:, -1, None, None]
+    turned = torch.stack(
+        [cos * offset[..., 0] - sin * offset[..., 1], sin * offset[..., 0] + cos * offset[..., 1]],
+        dim=-1,
+    )
+    positions = history[:, -1, None, None] + turned
+    return min_ade(positions, future), min_fde(positions, future)
+
+
+def train_variant(
+    variant: str, seed: int, train: Prepared, val: Prepared, test: Prepared, budget: Budget
+) -> dict[str, object]:
+    """Train, keep the epoch with the lowest validation minFDE, evaluate it on ``test``."""
+    start = time.perf_counter()
+    trainer = Trainer(variant_config(variant, seed, budget), train)
+    best_fde, best_state, best_epoch = math.inf, None, 0
+    for _ in range(budget.epochs):
+        trainer.train_epoch()
+        val_fde = float(best_of_k(trainer.model, val)[1].mean())
+        if val_fde < best_fde:
+            best_fde, best_epoch = val_fde, trainer.epoch
+            best_state = copy.deepcopy(trainer.model.state_dict())
+    trainer.model.load_state_dict(best_state)
+    ade, fde = best_of_k(trainer.model, test)
+    return {
+        "ade": ade,
+        "fde": fde,
+        "val_fde": best_fde,
+        "epoch": best_epoch,
+        "seconds": time.perf_counter() - start,
+        "budget": asdict(budget),
+        "log": trainer.log,
+    }
+
+
+def _save(result: dict[str, object], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    torch.save(result, temporary)
+    os.replace(temporary, path)
+
+
+def run(root: Path, out: Path, scenes: list[str], seeds: list[int], budget: Budget) -> None:
+    """Every missing (scene, variant, seed) run, cached as it finishes."""
+    for scene in scenes:
+        wanted = [
+            (variant, seed)
+            for seed in seeds
+            for variant in TRAINED
+            if not _cached(out / scene / f"{variant}-s{seed}.pt", budget)
+        ]
+        baselines = out / scene / "baselines.pt"
+        if not wanted and baselines.exists():
+            continue
+        splits = {
+            split: prepare(EthUcySource(root, scene, split).samples(budget.max_neighbours))
+            for split in ("train", "val", "test")
+        }
+        val = splits["val"]
+        if len(val) > budget.val_samples:  # a fixed, seed-independent subset
+            keep = torch.randperm(len(val), generator=torch.Generator().manual_seed(0))
+            val = val.select(keep[: budget.val_samples].sort().values)
+        if not baselines.exists():
+            cv1, cv20 = (constant_velocity_errors(splits["test"], k, 0) for k in (1, MODES))
+            _save({"cv1": cv1, "cv20": cv20, "tokens": splits["test"].samples.tokens}, baselines)
+        for variant, seed in wanted:
+            print(f"{scene} {variant} seed {seed}: training", flush=True)
+            result = train_variant(variant, seed, splits["train"], val, splits["test"], budget)
+            _save(result, out / scene / f"{variant}-s{seed}.pt")
+            print(
+                f"{scene} {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
+                f"{float(result['fde'].mean()):.3f} (epoch {result['epoch']}, "
+                f"{result['seconds']:.0f} s)",
+                flush=True,
+            )
+
+
+def _cached(path: Path, budget: Budget) -> bool:
+    """Whether ``path`` holds a finished run of this budget (another budget is trained again)."""
+    return path.exists() and torch.load(path, weights_only=False)["budget"] == asdict(budget)
+
+
+def collect(out: Path, scenes: list[str]) -> list[dict[str, object]]:
+    """The CSV rows of every cached run: scene, variant, seed, ranking, subset, minADE, minFDE."""
+    rows: list[dict[str, object]] = []
+    for scene in scenes:
+        folder = out / scene
+        if not (folder / "baselines.pt").exists():
+            continue
+        baselines = torch.load(folder / "baselines.pt", weights_only=False)
+        runs: dict[tuple[str, int], tuple[Tensor, Tensor]] = {}
+        for path in sorted(folder.glob("*-s*.pt")):
+            variant, seed = path.stem.rsplit("-s", 1)
+            result = torch.load(path, weights_only=False)
+            runs[(variant, int(seed))] = (result["ade"], result["fde"])
+        seeds = sorted({seed for _, seed in runs} | {0})
+        for seed in seeds:
+            rankings = {"cv": baselines["cv1"][1]}
+            if ("0", seed) in runs:
+                rankings["plain"] = runs[("0", seed)][1]
+            entries = {v: runs[(v, seed)] for v in TRAINED if (v, seed) in runs}
+            if seed == seeds[0]:
+                entries |= {name: baselines[name] for name in BASELINES}
+            for ranking, rank_by in rankings.items():
+                for variant, (ade, fde) in entries.items():
+                    table = long_tail_table({"minADE": ade, "minFDE": fde}, rank_by)
+                    for subset in SUBSETS:
+                        rows.append(
+                            {
+                                "scene": scene,
+                                "variant": variant,
+                                "seed": seed if variant not in BASELINES else 0,
+                                "ranking": ranking,
+                                "subset": subset,
+                                "minADE": table[subset]["minADE"],
+                                "minFDE": table[subset]["minFDE"],
+                            }
+                        )
+    return rows
+
+
+def write_csv(rows: list[dict[str, object]], path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    columns = ["scene", "variant", "seed", "ranking", "subset", "minADE", "minFDE"]
+    with open(path, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns, lineterminator="\n")
+        writer.writeheader()
+        for row in rows:
+            writer.writerow(
+                {**row, "minADE": f"{row['minADE']:.4f}", "minFDE": f"{row['minFDE']:.4f}"}
+            )
+
+
+def _cell(values: list[tuple[float, float]]) -> str:
+    """``"ADE/FDE"``, with ``± std`` over seeds when there are several."""
+    ades, fdes = [v[0] for v in values], [v[1] for v in values]
+    if len(values) == 1:
+        return f"{ades[0]:.2f}/{fdes[0]:.2f}"
+    return (
+        f"{statistics.mean(ades):.2f}±{statistics.stdev(ades):.2f}/"
+        f"{statistics.mean(fdes):.2f}±{statistics.stdev(fdes):.2f}"
+    )
+
+
+def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
+    """Two tables: All per scene + AVG, and the tails on AVG per ranking."""
+    present = [s for s in scenes if any(r["scene"] == s for r in rows)]
+    variants = [v for v in (*BASELINES, *TRAINED) if any(r["variant"] == v for r in rows)]
+
+    def values(scene: str, variant: str, ranking: str, subset: str) -> list[tuple[float, float]]:
+        per_seed: dict[int, list[tuple[float, float]]] = {}
+        wanted = (variant, ranking, subset)
+        for row in rows:
+            if (row["variant"], row["ranking"], row["subset"]) == wanted and scene in (
+                "AVG",
+                row["scene"],
+            ):
+                per_seed.setdefault(row["seed"], []).append((row["minADE"], row["minFDE"]))
+        # AVG: the mean over the scenes, per seed, only for seeds with every scene
+        complete = [v for v in per_seed.values() if scene != "AVG" or len(v) == len(present)]
+        return [
+            (statistics.mean(a for a, _ in v), statistics.mean(f for _, f in v)) for v in complete
+        ]
+
+    lines = [
+        "Best-of-20 minADE/minFDE (m) on each scene's test split, all samples; mean ± standard "
+        "deviation over seeds where there are several.",
+        "",
+        "| Variant | " + " | ".join([*present, "AVG"]) + " |",
+        "| --- | " + " | ".join("---" for _ in [*present, "AVG"]) + " |",
+    ]
+    for variant in variants:
+        cells = [values(s, variant, "cv", "All") for s in [*present, "AVG"]]
+        lines.append(f"| {variant} | " + " | ".join(_cell(c) if c else "-" for c in cells) + " |")
+    for ranking, title in (("cv", "constant velocity's FDE"), ("plain", "variant 0's FDE")):
+        lines += [
+            "",
+            f"Tails ranked by {title} (`{ranking}`), averaged over the scenes (AVG).",
+            "",
+            "| Variant | " + " | ".join(SUBSETS) + " |",
+            "| --- | " + " | ".join("---" for _ in SUBSETS) + " |",
+        ]
+        for variant in variants:
+            cells = [values("AVG", variant, ranking, subset) for subset in SUBSETS]
+            if any(cells):
+                lines.append(
+                    f"| {variant} | " + " | ".join(_cell(c) if c else "-" for c in cells) + " |"
+                )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--root", type=Path, required=True, help="folder with eth/, hotel/, ...")
+    parser.add_argument("--out", type=Path, default=Path("runs/eth_ucy"))
+    parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--epochs", type=int, default=Budget.epochs)
+    parser.add_argument("--samples-per-epoch", type=int, default=Budget.samples_per_epoch)
+    parser.add_argument("--report", type=Path, default=None, help="write the CSV and tables here")
+    parser.add_argument("--report-only", action="store_true", help="train nothing")
+    args = parser.parse_args(argv)
+    budget = Budget(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch)
+    if not args.report_only:
+        run(args.root, args.out, args.scenes, args.seeds, budget)
+    if args.report is not None:
+        rows = collect(args.out, args.scenes)
+        write_csv(rows, args.report / "eth_ucy.csv")
+        (args.report / "eth_ucy_tables.md").write_text(markdown_tables(rows, args.scenes))
+        print(f"wrote {args.report / 'eth_ucy.csv'} and {args.report / 'eth_ucy_tables.md'}")
+
+
+if __name__ == "__main__":
+    main()

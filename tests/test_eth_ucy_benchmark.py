@@ -1,0 +1,109 @@
+"""The ETH/UCY leave-one-out benchmark: variants, baselines, the cache and the tables it writes."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+import torch
+
+from examples.sail import eth_ucy_benchmark as bench
+from examples.sail.data import AgentSamples
+from examples.sail.train import prepare
+
+
+def windows(n: int = 40) -> AgentSamples:
+    generator = torch.Generator().manual_seed(0)
+    velocity = torch.randn(n, 1, 2, generator=generator)
+    time = torch.arange(-7, 13).float().view(1, -1, 1)
+    turn = torch.zeros(n, 20, 2)
+    turn[:, 8:, 1] = 0.05 * torch.arange(1, 13).float() ** 2 * torch.rand(n, 1, generator=generator)
+    track = velocity * time + turn
+    ones = torch.ones
+    return AgentSamples(
+        track[:, :8],
+        ones(n, 8, dtype=torch.bool),
+        track[:, 8:],
+        ones(n, 12, dtype=torch.bool),
+        torch.zeros(n, 0, 20, 2),
+        torch.zeros(n, 0, 20, dtype=torch.bool),
+        torch.zeros(n, 2),
+        torch.zeros(n),
+        0.4,
+        tuple(f"w{i}" for i in range(n)),
+    )
+
+
+def test_variants_switch_off_exactly_their_parts() -> None:
+    budget = bench.Budget()
+    full = bench.variant_config("F", 0, budget)
+    assert all(getattr(full, part) for part in ("agta", "adp", "amcl", "efc", "fdcl"))
+    assert full.model.use_attribute_heads and full.model.num_modes == 20
+    plain = bench.variant_config("0", 0, budget)
+    assert not any(getattr(plain, part) for part in ("agta", "adp", "amcl", "efc", "fdcl"))
+    assert not plain.model.use_attribute_heads
+    for variant, part in zip("ABCDE", ("agta", "adp", "amcl", "efc", "fdcl"), strict=True):
+        config = bench.variant_config(variant, 0, budget)
+        assert not getattr(config, part)
+        assert sum(not getattr(config, p) for p in ("agta", "adp", "amcl", "efc", "fdcl")) == 1
+    assert full.samples_per_epoch == budget.samples_per_epoch and full.epochs == budget.epochs
+
+
+def test_constant_velocity_baselines() -> None:
+    data = prepare(windows())
+    ade1, fde1 = bench.constant_velocity_errors(data, 1, 0)
+    straight = data.samples.history[:, -1:] + (
+        data.samples.history[:, -1:] - data.samples.history[:, -2:-1]
+    ) * torch.arange(1, 13).view(1, -1, 1)
+    expected = torch.linalg.vector_norm(straight - data.samples.future, dim=-1)
+    torch.testing.assert_close(ade1, expected.mean(-1).to(ade1.dtype))
+    torch.testing.assert_close(fde1, expected[:, -1].to(fde1.dtype))
+    ade20, fde20 = bench.constant_velocity_errors(data, 20, 0)
+    # the first of the 20 samples is the straight one, so best-of-20 is never worse
+    assert (ade20 <= ade1 + 1e-6).all() and (fde20 <= fde1 + 1e-6).all()
+    assert (fde20 < fde1 - 1e-3).any()  # and the turning windows gain from the turned samples
+
+
+def fake_cache(out: Path, budget: bench.Budget) -> None:
+    """Two scenes of 100 test samples, variants 0 and F, two seeds; errors easy to check."""
+    for scene in ("eth", "hotel"):
+        rank = torch.arange(100, dtype=torch.float64)
+        (out / scene).mkdir(parents=True)
+        baselines = {"cv1": (rank / 50, rank), "cv20": (rank / 200, rank / 2), "tokens": ()}
+        torch.save(baselines, out / scene / "baselines.pt")
+        for seed in (0, 1):
+            for variant, scale in (("0", 1.0), ("F", 0.5)):
+                fde = torch.full((100,), scale + seed)
+                fde[-1] = 10.0 * scale  # the hardest sample by either ranking
+                bench._save(
+                    {"ade": fde / 2, "fde": fde, "budget": asdict(budget)},
+                    out / scene / f"{variant}-s{seed}.pt",
+                )
+
+
+def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
+    budget = bench.Budget()
+    fake_cache(tmp_path, budget)
+    assert bench._cached(tmp_path / "eth" / "F-s0.pt", budget)
+    assert not bench._cached(tmp_path / "eth" / "F-s0.pt", bench.Budget(epochs=3))
+    rows = bench.collect(tmp_path, ["eth", "hotel"])
+    bench.write_csv(rows, tmp_path / "report" / "eth_ucy.csv")
+    with open(tmp_path / "report" / "eth_ucy.csv") as file:
+        read = list(csv.DictReader(file))
+    assert list(read[0]) == ["scene", "variant", "seed", "ranking", "subset", "minADE", "minFDE"]
+    top = {
+        (r["scene"], r["variant"], r["seed"], r["ranking"]): float(r["minFDE"])
+        for r in read
+        if r["subset"] == "Top 1%"
+    }
+    assert top[("eth", "F", "0", "cv")] == pytest.approx(5.0)  # sample 99 ranks first
+    assert top[("eth", "0", "1", "plain")] == pytest.approx(10.0)
+    assert {r["ranking"] for r in read} == {"cv", "plain"}
+    assert {r["variant"] for r in read} == {"0", "F", "cv1", "cv20"}
+    assert not any(r["variant"].startswith("cv") and r["seed"] != "0" for r in read)
+    table = bench.markdown_tables(rows, ["eth", "hotel"])
+    # All of F: 99 samples at 0.5 + seed and one at 5, so FDE 0.545 and 1.535 for seeds 0, 1
+    assert "| F | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 |" in table
+    assert "| cv1 | 0.99/49.50 |" in table
