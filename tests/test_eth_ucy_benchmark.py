@@ -107,3 +107,10 @@ def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     # All of F: 99 samples at 0.5 + seed and one at 5, so FDE 0.545 and 1.535 for seeds 0, 1
     assert "| F | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 |" in table
     assert "| cv1 | 0.99/49.50 |" in table
+
+
+def test_the_tail_plot_is_written(tmp_path: Path) -> None:
+    fake_cache(tmp_path, bench.Budget())
+    rows = bench.collect(tmp_path, ["eth", "hotel"])
+    path = bench.plot_tails(rows, ["eth", "hotel"], tmp_path / "plots" / "tails.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000

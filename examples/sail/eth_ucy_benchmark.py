@@ -16,9 +16,9 @@ drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
 Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test errors,
 the selected epoch, its validation error, the training time), written atomically, so an
 interrupted benchmark resumes where it stopped; ``--report`` then (re)writes the tables from
-whatever is cached: ``eth_ucy.csv`` (one row per scene, variant, seed, ranking and subset)
-and ``eth_ucy_tables.md``. Two rankings define the tails: ``cv`` (constant velocity's FDE)
-and ``plain`` (variant 0's FDE with the same seed).
+whatever is cached: ``eth_ucy.csv`` (one row per scene, variant, seed, ranking and subset),
+``eth_ucy_tables.md`` and ``eth_ucy_tails.png``. Two rankings define the tails: ``cv``
+(constant velocity's FDE) and ``plain`` (variant 0's FDE with the same seed).
 """
 
 from __future__ import annotations
@@ -300,6 +300,50 @@ def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> Path:
+    """AVG minFDE per subset (ranked by constant velocity) per variant, and the gain of each
+    trained variant over variant 0 on each subset."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+
+    present = [s for s in scenes if any(r["scene"] == s for r in rows)]
+
+    def avg(variant: str, subset: str) -> float | None:
+        per_seed: dict[int, list[float]] = {}
+        for row in rows:
+            if (row["variant"], row["ranking"], row["subset"]) == (variant, "cv", subset):
+                per_seed.setdefault(row["seed"], []).append(row["minFDE"])
+        complete = [statistics.mean(v) for v in per_seed.values() if len(v) == len(present)]
+        return statistics.mean(complete) if complete else None
+
+    variants = [v for v in (*BASELINES, *TRAINED) if avg(v, "All") is not None]
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
+    positions = range(len(SUBSETS))
+    for variant in variants:
+        values = [avg(variant, subset) for subset in SUBSETS]
+        left.plot(positions, values, marker="o", label=variant)
+        plain = [avg("0", subset) for subset in SUBSETS]
+        if variant in TRAINED and variant != "0" and None not in plain:
+            gain = [100 * (p - v) / p for v, p in zip(values, plain, strict=True)]
+            right.plot(positions, gain, marker="o", label=variant)
+    for ax in (left, right):
+        ax.set_xticks(list(positions), SUBSETS)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, ncol=2)
+    left.set_ylabel("AVG best-of-20 minFDE (m)")
+    left.set_title("Tails by constant velocity's FDE")
+    right.axhline(0.0, color="black", linewidth=0.8)
+    right.set_ylabel("minFDE reduction vs variant 0 (%)")
+    right.set_title("Gain of each long-tail variant over the plain predictor")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, required=True, help="folder with eth/, hotel/, ...")
@@ -318,7 +362,8 @@ def main(argv: list[str] | None = None) -> None:
         rows = collect(args.out, args.scenes)
         write_csv(rows, args.report / "eth_ucy.csv")
         (args.report / "eth_ucy_tables.md").write_text(markdown_tables(rows, args.scenes))
-        print(f"wrote {args.report / 'eth_ucy.csv'} and {args.report / 'eth_ucy_tables.md'}")
+        plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
+        print(f"wrote eth_ucy.csv, eth_ucy_tables.md and eth_ucy_tails.png to {args.report}")
 
 
 if __name__ == "__main__":
