@@ -6,6 +6,7 @@ from .clustering import EvolvingFeatureClustering
 from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
 from .momentum import CosineMomentumSchedule, MomentumEncoder
+from .objective import LongTailObjective, agent_indices
 from .samplers import PseudoLabelBalancedSampler
 
 __version__ = "0.1.0"
@@ -19,11 +20,13 @@ __all__ = [
     "CosineMomentumSchedule",
     "EvolvingFeatureClustering",
     "FDCLLoss",
+    "LongTailObjective",
     "MomentumEncoder",
     "NegativeQueue",
     "PseudoLabelBalancedSampler",
     "Strategy",
     "__version__",
+    "agent_indices",
     "attribute_loss",
     "attributes",
     "augment",

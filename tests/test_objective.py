@@ -1,0 +1,154 @@
+"""LongTailObjective: each term equals its component, the state survives a checkpoint, and
+agent_indices gives stable ids to flat PyG-style agents."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from longtail_contrast import AMCLLoss, FDCLLoss, attribute_loss
+from longtail_contrast.objective import LongTailObjective, agent_indices
+
+D = 8
+
+
+def make(**kwargs: object) -> tuple[nn.Module, LongTailObjective]:
+    torch.manual_seed(0)
+    encoder = nn.Sequential(nn.Linear(5, D), nn.Tanh(), nn.Linear(D, D))
+    options = {"num_samples": 64, "warmup_epochs": 1, "recluster_every": 1, "queue_size": 32,
+               "num_negatives": 8, "num_clusters": 3, "efc_backend": "torch"} | kwargs  # fmt: skip
+    return encoder, LongTailObjective(encoder, D, **options)
+
+
+def batch(n: int = 12, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    generator = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, 5, generator=generator)
+    return (
+        x,
+        x + 0.1 * torch.randn(n, 5, generator=generator),
+        torch.randn(n, 3, generator=generator),
+    )
+
+
+def test_each_term_is_its_component_times_lambda() -> None:
+    encoder, objective = make(lambdas=(0.5, 2.0, 0.3))
+    x, x_view, attributes = batch()
+    ids = torch.arange(12)
+    valid = torch.ones(12, dtype=torch.bool)
+    valid[[2, 7]] = False
+    embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
+    amcl = AMCLLoss(D, 32, 8)  # a fresh queue, like the objective's
+    expected_amcl = amcl(embedding, key, indices=ids, mask=valid)
+    values = objective.attribute_head(embedding.unsqueeze(1)).values
+    expected_attr = attribute_loss(values, attributes, valid)
+    pair = torch.stack([embedding, view], 1)
+    expected_fdcl = FDCLLoss()(pair, torch.full((12,), -1), mask=valid)
+
+    terms = objective(embedding, ids, key=key, view=view, attributes=attributes, valid=valid)
+    torch.testing.assert_close(terms["attr"], 0.5 * expected_attr)
+    torch.testing.assert_close(terms["amcl"], 2.0 * expected_amcl)
+    torch.testing.assert_close(terms["fdcl"], 0.3 * expected_fdcl)
+    torch.testing.assert_close(terms["loss"], terms["attr"] + terms["amcl"] + terms["fdcl"])
+    assert len(objective.amcl.queue) == 10  # the valid keys were enqueued
+    assert objective.efc.seen.sum() == 10 and not objective.efc.seen[[2, 7]].any()
+
+
+def test_only_the_given_terms_and_a_connected_zero() -> None:
+    encoder, objective = make()
+    x, _, _ = batch()
+    embedding = encoder(x)
+    terms = objective(embedding, torch.arange(12))
+    assert set(terms) == {"loss"} and float(terms["loss"].detach()) == 0.0
+    nothing = torch.zeros(12, dtype=torch.bool)
+    terms = objective(encoder(x), torch.arange(12), key=objective.key(x), view=encoder(x),
+                      attributes=torch.zeros(12, 3), valid=nothing)  # fmt: skip
+    assert set(terms) == {"attr", "amcl", "fdcl", "loss"}
+    terms["loss"].backward()
+    assert all(p.grad is not None and float(p.grad.abs().sum()) == 0 for p in encoder.parameters())
+
+
+def test_the_epoch_schedule_clusters_and_labels_feed_fdcl() -> None:
+    encoder, objective = make()
+    x, x_view, _ = batch(48)
+    ids = torch.arange(48)
+    objective(encoder(x), ids, view=encoder(x_view))
+    assert objective.on_epoch_end(1)  # warm-up of one epoch, then every epoch
+    assert objective.efc.num_clusterings == 1
+    labels = objective.efc.labels(ids)
+    assert (labels >= 0).all()
+    pair = torch.stack([encoder(x), encoder(x_view)], 1)
+    expected = 0.1 * FDCLLoss()(pair, labels)
+    objective.eval()  # no bank update, same labels
+    torch.testing.assert_close(objective(pair[:, 0], ids, view=pair[:, 1])["fdcl"], expected)
+    assert not objective.on_epoch_end(1)  # an epoch clusters once
+
+
+def test_step_moves_the_momentum_copy_towards_the_encoder() -> None:
+    encoder, objective = make(epochs=10)
+    with torch.no_grad():
+        for p in encoder.parameters():
+            p.add_(1.0)
+    before = [p.clone() for p in objective.key_encoder.target.parameters()]
+    momentum = objective.step(0.0)
+    assert momentum == pytest.approx(0.95)
+    for old, new, online in zip(
+        before, objective.key_encoder.target.parameters(), encoder.parameters(), strict=True
+    ):
+        torch.testing.assert_close(new, 0.95 * old + 0.05 * online)
+
+
+def test_state_survives_a_checkpoint() -> None:
+    encoder, objective = make()
+    x, x_view, attributes = batch(48)
+    ids = torch.arange(48)
+    for _ in range(2):
+        objective(encoder(x), ids, key=objective.key(x_view), view=encoder(x_view))
+        objective.step(0.5)
+    objective.on_epoch_end(1)
+    state = objective.state_dict()
+    _, restored = make()
+    restored.load_state_dict(state)
+    assert restored.key_encoder.online is not objective.key_encoder.online  # its own encoder
+    for name in ("amcl.queue.keys", "efc.bank", "efc.assignments", "key_encoder.target.0.weight"):
+        torch.testing.assert_close(restored.state_dict()[name], state[name])
+    y, y_view, _ = batch(48, seed=5)
+    args = (encoder(y), ids)
+    kwargs = {"key": objective.key(y_view), "view": encoder(y_view), "attributes": attributes}
+    torch.testing.assert_close(
+        objective(*args, **kwargs)["loss"], restored(*args, **kwargs)["loss"]
+    )
+
+
+def test_bad_input() -> None:
+    encoder, objective = make(attribute_heads=False)
+    x, _, _ = batch()
+    embedding = encoder(x)
+    with pytest.raises(ValueError, match="embedding must be"):
+        objective(torch.randn(12, D + 1), torch.arange(12))
+    with pytest.raises(ValueError, match="no attribute heads"):
+        objective(embedding, torch.arange(12), attributes=torch.zeros(12, 3))
+    with pytest.raises(ValueError, match="indices of valid agents"):
+        objective(embedding, torch.arange(12) + 60)
+    with pytest.raises(ValueError, match="view must match"):
+        objective(embedding, torch.arange(12), view=embedding[:5])
+    with pytest.raises(TypeError, match="indices"):
+        objective(embedding, torch.arange(12).float())
+    with pytest.raises(ValueError, match="lambdas"):
+        LongTailObjective(encoder, D, 10, lambdas=(1.0, -1.0, 0.1))
+
+
+def test_agent_indices_are_stable_and_skip_invalid_agents() -> None:
+    batch_vector = torch.tensor([0, 0, 1, 1, 1, 0])
+    scenes = torch.tensor([7, 3])
+    valid = torch.tensor([True, False, True, True, True, True])
+    ids = agent_indices(batch_vector, scenes, 4, valid)
+    assert ids.tolist() == [28, -1, 12, 13, 14, 29]
+    # the same scenes batched in the other order give every agent the same id
+    swapped = agent_indices(torch.tensor([1, 1, 0, 0, 0, 1]), torch.tensor([3, 7]), 4, valid)
+    assert swapped.tolist() == ids.tolist()
+    assert agent_indices(batch_vector, scenes, 4).tolist() == [28, 29, 12, 13, 14, 30]
+    with pytest.raises(ValueError, match="max_agents"):
+        agent_indices(batch_vector, scenes, 2)
+    with pytest.raises(ValueError, match="batch must lie"):
+        agent_indices(torch.tensor([0, 2]), scenes, 4)
