@@ -3,5 +3,5 @@
 # nuScenes-schema database (generated once, cached in data/nuscenes-synthetic/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/_env.sh .venv dev,docs,nuscenes
+source scripts/_env.sh .venv dev,docs,nuscenes,lightning
 .venv/bin/python -m examples.sail.demo "$@"

@@ -2,7 +2,7 @@
 # Everything that checks the project: ruff, pytest (unit + hypothesis), mkdocs build --strict.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-source scripts/_env.sh .venv dev,docs,nuscenes
+source scripts/_env.sh .venv dev,docs,nuscenes,lightning
 
 echo "== ruff"
 .venv/bin/ruff check .

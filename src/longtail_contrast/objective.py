@@ -124,6 +124,7 @@ class LongTailObjective(nn.Module):
             num_samples, self.dim, num_clusters, warmup_epochs, recluster_every, efc_backend
         )
         self.attribute_head = AttributeHeads(self.dim) if attribute_heads else None
+        self.last_terms: dict[str, Tensor] = {}  # detached, for logging (not state)
 
     def key(self, *args: Any, **kwargs: Any) -> Tensor:
         """The momentum encoder's output on the given inputs (no grad): AMCL's ``key``."""
@@ -200,6 +201,7 @@ class LongTailObjective(nn.Module):
         for value in terms.values():
             total = total + value
         terms["loss"] = total
+        self.last_terms = {name: value.detach() for name, value in terms.items()}
         return terms
 
     def step(self, progress: float) -> float:

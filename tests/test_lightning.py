@@ -1,0 +1,97 @@
+"""LongTailCallback in a real Lightning Trainer: momentum steps, EFC's schedule, logging,
+and the objective's state in the checkpoint."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+
+pl = pytest.importorskip("lightning.pytorch")
+
+from longtail_contrast import LongTailObjective  # noqa: E402
+from longtail_contrast.integrations.lightning import LongTailCallback  # noqa: E402
+
+D = 8
+
+
+class ToyPredictor(pl.LightningModule):
+    """An encoder of 4-step histories, a linear decoder of 6 future steps, and the objective."""
+
+    def __init__(self, num_samples: int) -> None:
+        super().__init__()
+        self.encoder = nn.Sequential(nn.Linear(8, D), nn.Tanh(), nn.Linear(D, D))
+        self.decoder = nn.Linear(D, 12)
+        self.objective = LongTailObjective(
+            self.encoder, D, num_samples, warmup_epochs=1, recluster_every=1, queue_size=64,
+            num_negatives=8, num_clusters=3, efc_backend="torch", epochs=2,
+        )  # fmt: skip
+
+    def training_step(self, batch: tuple[torch.Tensor, ...], batch_idx: int) -> torch.Tensor:
+        history, future, indices = batch
+        embedding = self.encoder(history.flatten(1))
+        task = (self.decoder(embedding) - future.flatten(1)).square().mean()
+        view = history + 0.05 * torch.randn_like(history)
+        terms = self.objective(
+            embedding, indices, key=self.objective.key(view.flatten(1)),
+            view=self.encoder(view.flatten(1)),
+        )  # fmt: skip
+        return task + terms["loss"]
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.parameters(), lr=1e-2)
+
+
+def loader(n: int = 96) -> DataLoader:
+    generator = torch.Generator().manual_seed(0)
+    velocity = torch.randn(n, 1, 2, generator=generator)
+    track = velocity * torch.arange(10).float().view(1, -1, 1)
+    return DataLoader(TensorDataset(track[:, :4], track[:, 4:], torch.arange(n)), batch_size=16)
+
+
+def trainer(tmp_path: Path, epochs: int = 2) -> pl.Trainer:
+    return pl.Trainer(
+        max_epochs=epochs, accelerator="cpu", devices=1, callbacks=[LongTailCallback()],
+        logger=False, enable_checkpointing=False, enable_progress_bar=False,
+        enable_model_summary=False, default_root_dir=tmp_path,
+    )  # fmt: skip
+
+
+def test_two_epochs_cluster_log_and_keep_the_state_in_the_checkpoint(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    model = ToyPredictor(96)
+    run = trainer(tmp_path)
+    run.fit(model, loader())
+    objective = model.objective
+    assert objective.efc.num_clusterings == 2  # after the warm-up epoch and the next one
+    assert len(objective.efc.stability) == 1
+    metrics = run.callback_metrics
+    for name in ("amcl", "fdcl", "loss", "momentum"):
+        assert torch.isfinite(metrics[f"longtail/{name}_step"]), name
+        assert torch.isfinite(metrics[f"longtail/{name}_epoch"]), name
+    assert "longtail/ari" in metrics and "longtail/cluster_size_0" in metrics
+    # the last of the 12 steps of 2 epochs used the schedule's end, m = m_f
+    assert float(metrics["longtail/momentum_step"]) == pytest.approx(0.999)
+    path = tmp_path / "model.ckpt"
+    run.save_checkpoint(path)
+    restored = ToyPredictor(96)
+    restored.load_state_dict(torch.load(path, weights_only=False)["state_dict"])
+    for name, value in objective.state_dict().items():
+        torch.testing.assert_close(restored.objective.state_dict()[name], value, msg=name)
+
+
+def test_the_callback_needs_an_objective(tmp_path: Path) -> None:
+    class NoObjective(ToyPredictor):
+        def __init__(self) -> None:
+            super().__init__(96)
+            self.objective = None
+
+        def training_step(self, batch: tuple[torch.Tensor, ...], batch_idx: int) -> torch.Tensor:
+            history, future, _ = batch
+            return (self.decoder(self.encoder(history.flatten(1))) - future.flatten(1)).abs().mean()
+
+    with pytest.raises(TypeError, match="must be a LongTailObjective"):
+        trainer(tmp_path, 1).fit(NoObjective(), loader())
