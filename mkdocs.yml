@@ -55,5 +55,6 @@ nav:
       - Model and losses: examples/model.md
       - Data: examples/data.md
       - Report: examples/report.md
+  - Integrations: integrations.md
   - Performance: performance.md
   - API reference: api.md

@@ -1,0 +1,279 @@
+"""The code blocks of docs/integrations.md, executed verbatim on models built like HiVT and QCNet
+(flat agents, a PyG-style ``batch`` vector, padding/validity masks), so the docs cannot rot."""
+
+from __future__ import annotations
+
+import copy
+import re
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, TensorDataset
+
+from longtail_contrast import LongTailObjective, agent_indices
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "integrations.md"
+D, MAX_AGENTS, SCENES = 8, 6, 10
+
+
+def recipes() -> dict[str, str]:
+    """Name → code of every ``<!-- recipe: NAME -->`` block of the page."""
+    text = DOCS.read_text()
+    found = re.findall(r"<!-- recipe: ([\w-]+) -->\n```python\n(.*?)```", text, re.S)
+    return {name: code for name, code in found}
+
+
+def run(name: str, namespace: dict[str, object]) -> dict[str, object]:
+    exec(compile(recipes()[name], f"docs/integrations.md:{name}", "exec"), namespace)
+    return namespace
+
+
+def test_every_recipe_is_short_and_found() -> None:
+    found = recipes()
+    wanted = {"lightning", "hivt-init", "hivt-step", "qcnet-init", "qcnet-step", "loop-setup"}
+    assert wanted | {"loop"} <= set(found)
+    assert all(len(code.strip().splitlines()) <= 10 for code in found.values())
+
+
+# ------------------------------------------------------------------------------- HiVT-like
+
+
+class TemporalData:
+    """What HiVT's ``training_step`` reads: ``x``, ``y``, ``padding_mask``, ``batch``,
+    ``seq_id``, ``rotate_angles``, item access and ``clone``."""
+
+    def __init__(self, **fields: torch.Tensor) -> None:
+        self.__dict__.update(fields)
+
+    def __getitem__(self, key: str) -> torch.Tensor:
+        return self.__dict__[key]
+
+    def __setitem__(self, key: str, value: torch.Tensor) -> None:
+        self.__dict__[key] = value
+
+    def clone(self) -> TemporalData:
+        return TemporalData(**{k: v.clone() for k, v in self.__dict__.items()})
+
+
+class LocalEncoder(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Linear(40, D), nn.Tanh(), nn.Linear(D, D))
+
+    def forward(self, data: TemporalData) -> torch.Tensor:
+        x = torch.bmm(data.x, data["rotate_mat"])  # HiVT encodes in each agent's rotated frame
+        return self.mlp(x.flatten(1))
+
+
+class ToyHiVT(nn.Module):
+    """HiVT's structure: forward rotates ``data.y`` in place, then local encoder → decoder."""
+
+    historical_steps = 20
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.local_encoder = LocalEncoder()
+        self.decoder = nn.Linear(D, 60)
+        run("hivt-init", {"self": self, "embed_dim": D, "LongTailObjective": LongTailObjective,
+                          "NUM_SEQUENCES": SCENES, "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+
+    def forward(self, data: TemporalData) -> torch.Tensor:
+        cos, sin = torch.cos(data["rotate_angles"]), torch.sin(data["rotate_angles"])
+        rotate = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)
+        data.y = torch.bmm(data.y, rotate)
+        data["rotate_mat"] = rotate
+        return self.decoder(self.local_encoder(data=data)).view(-1, 30, 2)
+
+    def training_step(self, data: TemporalData, batch_idx: int) -> dict[str, object]:
+        y_hat = self(data)
+        reg_mask = ~data["padding_mask"][:, self.historical_steps :]
+        loss = ((y_hat - data.y).norm(dim=-1) * reg_mask).sum() / reg_mask.sum().clamp(min=1)
+        namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
+                     "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
+        return run("hivt-step", namespace)
+
+
+def hivt_batches(count: int = 4) -> list[tuple[TemporalData, torch.Tensor]]:
+    generator = torch.Generator().manual_seed(0)
+    batches = []
+    for b in range(count):
+        agents = torch.randint(2, MAX_AGENTS + 1, (3,), generator=generator)
+        n = int(agents.sum())
+        padding = torch.rand(n, 50, generator=generator) < 0.1
+        y = torch.randn(n, 30, 2, generator=generator)
+        data = TemporalData(
+            x=torch.randn(n, 20, 2, generator=generator),
+            y=y.clone(),
+            padding_mask=padding,
+            batch=torch.repeat_interleave(torch.arange(3), agents),
+            seq_id=torch.tensor([3 * b % SCENES, (3 * b + 1) % SCENES, (3 * b + 2) % SCENES]),
+            rotate_angles=torch.rand(n, generator=generator) * 6,
+        )
+        batches.append((data, y))
+    return batches
+
+
+def test_hivt_recipe_trains_and_keeps_its_assumptions() -> None:
+    torch.manual_seed(0)
+    model = ToyHiVT()
+    assert not model.objective.key_encoder.target._forward_hooks  # built before the hook
+    model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    batches = hivt_batches()
+    for epoch in range(2):
+        for step, (data, y) in enumerate(batches):
+            data = data.clone()
+            out = model.training_step(data, step)
+            # forward rotated data.y once, the recipe never again
+            rotated = torch.bmm(y, data["rotate_mat"])
+            torch.testing.assert_close(data.y, rotated)
+            assert set(out["terms"]) == {"amcl", "fdcl", "loss"}
+            assert torch.isfinite(out["loss"])
+            optimizer.zero_grad()
+            out["loss"].backward()
+            optimizer.step()
+            model.objective.step(epoch + (step + 1) / len(batches))
+        model.objective.on_epoch_end(epoch + 1)
+    objective = model.objective
+    assert objective.efc.num_clusterings == 2 and len(objective.amcl.queue) > 0
+    # the hook captured the first view's embedding (the view's pass came after it), and the
+    # agents absent now got no id
+    data = batches[0][0].clone()
+    out = model.training_step(data, 0)
+    torch.testing.assert_close(out["embedding"], model.local_encoder(data=data))
+    assert not torch.allclose(out["embedding"], model.local_encoder(data=out["view"]))
+    assert ((out["ids"] >= 0) == out["valid"]).all()
+
+
+# ------------------------------------------------------------------------------ QCNet-like
+
+
+class HeteroData(dict):
+    """What QCNet's ``training_step`` reads: nested item access and ``clone``."""
+
+    def clone(self) -> HeteroData:
+        return copy.deepcopy(self)
+
+
+class QCNetEncoder(nn.Module):
+    def __init__(self) -> None:
+        super().__init__()
+        self.step = nn.Linear(3, D)
+        self.mix = nn.GRU(D, D, batch_first=True)
+
+    def forward(self, data: HeteroData) -> dict[str, torch.Tensor]:
+        agent = data["agent"]
+        features = torch.cat([agent["position"], agent["valid_mask"][..., None].float()], -1)
+        x_a, _ = self.mix(self.step(features[:, :10]))
+        return {"x_a": x_a, "x_pl": torch.zeros(0, D)}
+
+
+class ToyQCNet(nn.Module):
+    num_historical_steps = 10
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.encoder = QCNetEncoder()
+        self.decoder = nn.Linear(D, 12)
+        run("qcnet-init", {"self": self, "hidden_dim": D, "LongTailObjective": LongTailObjective,
+                           "NUM_SCENARIOS": SCENES, "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+
+    def forward(self, data: HeteroData) -> torch.Tensor:
+        scene_enc = self.encoder(data)
+        return self.decoder(scene_enc["x_a"][:, -1]).view(-1, 6, 2)
+
+    def training_step(self, data: HeteroData, batch_idx: int) -> dict[str, object]:
+        reg_mask = data["agent"]["predict_mask"][:, self.num_historical_steps :]
+        pred = self(data)
+        target = data["agent"]["target"]
+        loss = ((pred - target).norm(dim=-1) * reg_mask).sum() / reg_mask.sum().clamp(min=1)
+        namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
+                     "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
+        return run("qcnet-step", namespace)
+
+
+def qcnet_batch(seed: int) -> HeteroData:
+    generator = torch.Generator().manual_seed(seed)
+    agents = torch.randint(2, MAX_AGENTS + 1, (2,), generator=generator)
+    n = int(agents.sum())
+    valid = torch.rand(n, 16, generator=generator) > 0.15
+    return HeteroData(
+        agent={
+            "position": torch.randn(n, 16, 2, generator=generator) * valid[..., None],
+            "valid_mask": valid,
+            "predict_mask": valid.clone(),
+            "target": torch.randn(n, 6, 2, generator=generator),
+            "batch": torch.repeat_interleave(torch.arange(2), agents),
+        },
+        scene_index=torch.tensor([seed % SCENES, (seed + 5) % SCENES]),
+    )
+
+
+def test_qcnet_recipe_runs_with_all_agents_invalid_too() -> None:
+    torch.manual_seed(0)
+    model = ToyQCNet()
+    assert not model.objective.key_encoder.target._forward_hooks
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    for step in range(4):
+        out = model.training_step(qcnet_batch(step), step)
+        assert torch.isfinite(out["loss"])
+        optimizer.zero_grad()
+        out["loss"].backward()
+        optimizer.step()
+        model.objective.step((step + 1) / 4)
+    # a batch in which no agent is present now: the terms are connected zeros (DDP-safe)
+    data = qcnet_batch(9)
+    data["agent"]["valid_mask"][:, model.num_historical_steps - 1] = False
+    out = model.training_step(data, 0)
+    assert float(out["terms"]["amcl"].detach()) == 0.0
+    out["loss"].backward()
+    assert all(p.grad is not None for p in model.encoder.parameters())
+
+
+# ------------------------------------------------------------------------------ plain loop
+
+
+def test_the_plain_loop() -> None:
+    torch.manual_seed(0)
+    encoder = nn.Sequential(nn.Linear(8, D), nn.Tanh(), nn.Linear(D, D))
+    decoder = nn.Linear(D, 12)
+    model = nn.ModuleDict({"encoder": encoder, "decoder": decoder})
+    track = torch.randn(64, 1, 2) * torch.arange(10).float().view(1, -1, 1)
+    dataset = TensorDataset(track[:, :4].flatten(1), track[:, 4:].flatten(1), torch.arange(64))
+    namespace = run(
+        "loop-setup",
+        {"LongTailObjective": LongTailObjective, "encoder": encoder, "DIM": D,
+         "dataset": dataset, "model": model, "torch": torch},
+    )  # fmt: skip
+    namespace["objective"].efc.warmup_epochs, namespace["objective"].efc.every = 1, 1
+    namespace |= {
+        "EPOCHS": 2,
+        "loader": DataLoader(dataset, batch_size=16),
+        "augment": lambda history: history + 0.05 * torch.randn_like(history),
+        "task_loss": lambda prediction, future: (prediction - future).square().mean(),
+        "decoder": decoder,
+    }
+    run("loop", namespace)
+    objective = namespace["objective"]
+    assert objective.efc.num_clusterings == 2
+    assert torch.isfinite(namespace["loss"])
+    assert len(objective.amcl.queue) == 128  # every key of both epochs (the queue holds 4096)
+
+
+# ------------------------------------------------------------------------------- Lightning
+
+
+def test_the_lightning_recipe(tmp_path: Path) -> None:
+    pl = pytest.importorskip("lightning.pytorch")
+    from test_lightning import ToyPredictor, loader
+
+    model = ToyPredictor(96)
+    options = {"accelerator": "cpu", "devices": 1, "logger": False, "enable_checkpointing": False,
+               "enable_progress_bar": False, "enable_model_summary": False,
+               "default_root_dir": tmp_path}  # fmt: skip
+    namespace = {"Trainer": pl.Trainer, "EPOCHS": 2, "model": model, "train_loader": loader(),
+                 "trainer_options": options}  # fmt: skip
+    run("lightning", namespace)
+    assert model.objective.efc.num_clusterings == 2
