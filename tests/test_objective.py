@@ -66,6 +66,10 @@ def test_only_the_given_terms_and_a_connected_zero() -> None:
     assert set(terms) == {"attr", "amcl", "fdcl", "loss"}
     terms["loss"].backward()
     assert all(p.grad is not None and float(p.grad.abs().sum()) == 0 for p in encoder.parameters())
+    # without attributes the heads take no part, but stay connected (DDP)
+    objective.zero_grad()
+    objective(encoder(x), torch.arange(12), key=objective.key(x))["loss"].backward()
+    assert all(p.grad is not None for p in objective.parameters() if p.requires_grad)
 
 
 def test_the_epoch_schedule_clusters_and_labels_feed_fdcl() -> None:

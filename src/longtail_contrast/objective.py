@@ -52,7 +52,8 @@ class LongTailObjective(nn.Module):
 
     A term whose input is not given is left out; each term is weighted by its λ, and
     ``"loss"`` is their sum. In training mode the valid embeddings also enter EFC's memory
-    bank. Every term is graph-connected even when no agent is valid, so DDP with
+    bank. Every term is graph-connected even when no agent is valid, and ``"loss"`` is also
+    connected to the attribute heads when ``attributes`` is not given, so DDP with
     ``find_unused_parameters=False`` never sees an unused parameter.
 
     Parameters
@@ -126,8 +127,9 @@ class LongTailObjective(nn.Module):
         self.attribute_head = AttributeHeads(self.dim) if attribute_heads else None
         self.last_terms: dict[str, Tensor] = {}  # detached, for logging (not state)
 
-    def key(self, *args: Any, **kwargs: Any) -> Tensor:
-        """The momentum encoder's output on the given inputs (no grad): AMCL's ``key``."""
+    def key(self, *args: Any, **kwargs: Any) -> Any:
+        """The momentum encoder's output on the given inputs, without grad: AMCL's ``key``
+        (whatever the encoder returns, e.g. QCNet's ``scene_enc`` dict)."""
         return self.key_encoder(*args, **kwargs)
 
     def forward(
@@ -197,7 +199,12 @@ class LongTailObjective(nn.Module):
             terms["fdcl"] = lambda_fdcl * self.fdcl(pair, labels, mask=mask)
         if self.training and bool(mask.any()):
             self.efc.update(embedding.detach()[mask], indices[mask])
-        total = embedding.sum() * 0  # connected, also when no term was asked for
+        # connected to the embedding and to the objective's own parameters (the attribute
+        # heads) even when a term is not asked for: DDP with find_unused_parameters=False
+        total = embedding.sum() * 0
+        for parameter in self.parameters():
+            if parameter.requires_grad:
+                total = total + parameter.sum() * 0
         for value in terms.values():
             total = total + value
         terms["loss"] = total
