@@ -327,3 +327,73 @@ def helpers_worker(rank: int) -> dict[str, Any]:
         out[f"broadcast_{src}"] = tensor.clone()
         out[f"broadcast_{src}_in_place"] = returned is tensor
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# LongTailObjective under DDP with find_unused_parameters=False
+# --------------------------------------------------------------------------------------------
+
+OBJECTIVE_DIM = 8
+OBJECTIVE_AGENTS = 6
+
+
+def objective_batch(rank: int, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Histories, their views and attributes of one rank's step."""
+    generator = _generator(47, rank, step)
+    history = torch.randn(OBJECTIVE_AGENTS, 4, generator=generator)
+    view = history + 0.05 * torch.randn(OBJECTIVE_AGENTS, 4, generator=generator)
+    return history, view, torch.randn(OBJECTIVE_AGENTS, 3, generator=generator)
+
+
+def objective_ddp_worker(rank: int) -> dict[str, Any]:
+    """Three steps: everything; no attributes; rank 1 with no valid agent at all. Each would
+    break DDP's reducer at the next step if any parameter got no gradient."""
+    from torch import nn
+    from torch.nn.parallel import DistributedDataParallel
+
+    from longtail_contrast import LongTailObjective
+
+    torch.manual_seed(0)
+
+    class Net(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.encoder = nn.Sequential(nn.Linear(4, OBJECTIVE_DIM), nn.Tanh())
+            self.decoder = nn.Linear(OBJECTIVE_DIM, 2)
+            self.objective = LongTailObjective(
+                self.encoder, OBJECTIVE_DIM, 2 * 4 * OBJECTIVE_AGENTS, queue_size=32,
+                num_negatives=4, num_clusters=2, warmup_epochs=1, recluster_every=1,
+                efc_backend="torch",
+            )  # fmt: skip
+
+        def forward(self, history, view, ids, valid, attributes):
+            embedding = self.encoder(history)
+            terms = self.objective(
+                embedding, ids, key=self.objective.key(view), view=self.encoder(view),
+                attributes=attributes, valid=valid,
+            )  # fmt: skip
+            return self.decoder(embedding).square().mean() + terms["loss"]
+
+    net = Net()
+    model = DistributedDataParallel(net, find_unused_parameters=False)
+    optimizer = torch.optim.SGD(model.parameters(), lr=0.1)
+    for step in range(4):
+        history, view, attributes = objective_batch(rank, step)
+        ids = torch.arange(OBJECTIVE_AGENTS) + OBJECTIVE_AGENTS * (2 * step + rank)
+        valid = torch.ones(OBJECTIVE_AGENTS, dtype=torch.bool)
+        if step == 2 and rank == 1:
+            valid[:] = False
+        loss = model(history, view, ids, valid, attributes if step != 1 else None)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        net.objective.step(step / 4)
+    net.objective.on_epoch_end(1)
+    return {
+        "queue": net.objective.amcl.queue.keys.clone(),
+        "queue_indices": net.objective.amcl.queue.indices.clone(),
+        "bank": net.objective.efc.bank.clone(),
+        "assignments": net.objective.efc.assignments.clone(),
+        "encoder": net.encoder[0].weight.detach().clone(),
+        "heads": next(net.objective.attribute_head.parameters()).detach().clone(),
+    }

@@ -432,3 +432,22 @@ def test_efc_clusters_the_blobs_after_warm_up(efc_results: list[dict]) -> None:
         same_blob = blob[:, None] == blob[None, :]
         assert torch.equal(same_label, same_blob), f"epoch {epoch}"
         assert bool((labels[seen] >= 0).all())
+
+
+# ------------------------------------------------------------------ LongTailObjective + DDP
+
+
+@pytest.fixture(scope="module")
+def objective_results(tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+    return spawn(tmp_path_factory.mktemp("objective"), "objective_ddp_worker")
+
+
+def test_objective_trains_under_ddp_without_unused_parameters(objective_results: list) -> None:
+    """Steps without attributes and with a rank holding no valid agent ran under DDP with
+    find_unused_parameters=False, and every rank ended with the same state."""
+    first, second = objective_results
+    for name in ("queue", "queue_indices", "bank", "assignments", "encoder", "heads"):
+        assert identical(first[name], second[name]), name
+    held = set(first["queue_indices"].tolist())
+    assert set(range(36, 48)) <= held  # both ranks' keys of the last step
+    assert not held & set(range(30, 36))  # rank 1 had no valid agent at step 2

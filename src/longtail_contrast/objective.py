@@ -197,7 +197,7 @@ class LongTailObjective(nn.Module):
             labels = self.efc.labels(indices)
             pair = torch.stack([embedding, view], dim=1)
             terms["fdcl"] = lambda_fdcl * self.fdcl(pair, labels, mask=mask)
-        if self.training and bool(mask.any()):
+        if self.training:  # on every rank, even one without a valid agent (a collective)
             self.efc.update(embedding.detach()[mask], indices[mask])
         # connected to the embedding and to the objective's own parameters (the attribute
         # heads) even when a term is not asked for: DDP with find_unused_parameters=False
