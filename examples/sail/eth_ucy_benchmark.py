@@ -321,13 +321,14 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     variants = [v for v in (*BASELINES, *TRAINED) if avg(v, "All") is not None]
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
     positions = range(len(SUBSETS))
-    for variant in variants:
+    plain = [avg("0", subset) for subset in SUBSETS]
+    for number, variant in enumerate(variants):
+        color = f"C{number}"  # one colour per variant in both panels
         values = [avg(variant, subset) for subset in SUBSETS]
-        left.plot(positions, values, marker="o", label=variant)
-        plain = [avg("0", subset) for subset in SUBSETS]
+        left.plot(positions, values, marker="o", label=variant, color=color)
         if variant in TRAINED and variant != "0" and None not in plain:
             gain = [100 * (p - v) / p for v, p in zip(values, plain, strict=True)]
-            right.plot(positions, gain, marker="o", label=variant)
+            right.plot(positions, gain, marker="o", label=variant, color=color)
     for ax in (left, right):
         ax.set_xticks(list(positions), SUBSETS)
         ax.grid(alpha=0.3)
