@@ -253,25 +253,35 @@ def _cell(values: list[tuple[float, float]]) -> str:
     )
 
 
+def seed_means(
+    rows: list[dict[str, object]],
+    scenes: list[str],
+    scene: str,
+    variant: str,
+    ranking: str,
+    subset: str,
+) -> list[tuple[float, float]]:
+    """One (minADE, minFDE) per seed of a table cell; for ``scene="AVG"`` the mean over
+    ``scenes``, only for the seeds that have every one of them."""
+    per_seed: dict[int, list[tuple[float, float]]] = {}
+    wanted = (variant, ranking, subset)
+    for row in rows:
+        if (row["variant"], row["ranking"], row["subset"]) == wanted and scene in (
+            "AVG",
+            row["scene"],
+        ):
+            per_seed.setdefault(row["seed"], []).append((row["minADE"], row["minFDE"]))
+    complete = [v for v in per_seed.values() if scene != "AVG" or len(v) == len(scenes)]
+    return [(statistics.mean(a for a, _ in v), statistics.mean(f for _, f in v)) for v in complete]
+
+
 def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
     """Two tables: All per scene + AVG, and the tails on AVG per ranking."""
     present = [s for s in scenes if any(r["scene"] == s for r in rows)]
     variants = [v for v in (*BASELINES, *TRAINED) if any(r["variant"] == v for r in rows)]
 
     def values(scene: str, variant: str, ranking: str, subset: str) -> list[tuple[float, float]]:
-        per_seed: dict[int, list[tuple[float, float]]] = {}
-        wanted = (variant, ranking, subset)
-        for row in rows:
-            if (row["variant"], row["ranking"], row["subset"]) == wanted and scene in (
-                "AVG",
-                row["scene"],
-            ):
-                per_seed.setdefault(row["seed"], []).append((row["minADE"], row["minFDE"]))
-        # AVG: the mean over the scenes, per seed, only for seeds with every scene
-        complete = [v for v in per_seed.values() if scene != "AVG" or len(v) == len(present)]
-        return [
-            (statistics.mean(a for a, _ in v), statistics.mean(f for _, f in v)) for v in complete
-        ]
+        return seed_means(rows, present, scene, variant, ranking, subset)
 
     lines = [
         "Best-of-20 minADE/minFDE (m) on each scene's test split, all samples; mean ± standard "
@@ -311,12 +321,8 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     present = [s for s in scenes if any(r["scene"] == s for r in rows)]
 
     def avg(variant: str, subset: str) -> float | None:
-        per_seed: dict[int, list[float]] = {}
-        for row in rows:
-            if (row["variant"], row["ranking"], row["subset"]) == (variant, "cv", subset):
-                per_seed.setdefault(row["seed"], []).append(row["minFDE"])
-        complete = [statistics.mean(v) for v in per_seed.values() if len(v) == len(present)]
-        return statistics.mean(complete) if complete else None
+        per_seed = seed_means(rows, present, "AVG", variant, "cv", subset)
+        return statistics.mean(fde for _, fde in per_seed) if per_seed else None
 
     variants = [v for v in (*BASELINES, *TRAINED) if avg(v, "All") is not None]
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
