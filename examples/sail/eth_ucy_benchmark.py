@@ -151,13 +151,20 @@ def _save(result: dict[str, object], path: Path) -> None:
     os.replace(temporary, path)
 
 
-def run(root: Path, out: Path, scenes: list[str], seeds: list[int], budget: Budget) -> None:
+def run(
+    root: Path,
+    out: Path,
+    scenes: list[str],
+    seeds: list[int],
+    budget: Budget,
+    variants: tuple[str, ...] = TRAINED,
+) -> None:
     """Every missing (scene, variant, seed) run, cached as it finishes."""
     for scene in scenes:
         wanted = [
             (variant, seed)
             for seed in seeds
-            for variant in TRAINED
+            for variant in variants
             if not _cached(out / scene / f"{variant}-s{seed}.pt", budget)
         ]
         baselines = out / scene / "baselines.pt"
@@ -357,6 +364,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/eth_ucy"))
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--variants", nargs="+", default=list(TRAINED), choices=TRAINED)
     parser.add_argument("--epochs", type=int, default=Budget.epochs)
     parser.add_argument("--samples-per-epoch", type=int, default=Budget.samples_per_epoch)
     parser.add_argument("--report", type=Path, default=None, help="write the CSV and tables here")
@@ -364,7 +372,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     budget = Budget(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch)
     if not args.report_only:
-        run(args.root, args.out, args.scenes, args.seeds, budget)
+        run(args.root, args.out, args.scenes, args.seeds, budget, tuple(args.variants))
     if args.report is not None:
         rows = collect(args.out, args.scenes)
         write_csv(rows, args.report / "eth_ucy.csv")
