@@ -6,6 +6,7 @@ import csv
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -66,6 +67,30 @@ def test_constant_velocity_baselines() -> None:
     assert (fde20 < fde1 - 1e-3).any()  # and the turning windows gain from the turned samples
 
 
+def test_truncated_windows_follow_the_constant_velocity_papers_code() -> None:
+    tracks = [np.arange(25.0)[:, None].repeat(2, 1), np.zeros((9, 2)), np.ones((10, 2))]
+    positions, valid = bench.truncated_windows(tracks)
+    # 25 annotations: starts 0..15 (the last one has 8 + 2); 9: none; 10: one
+    assert positions.shape == (17, 20, 2) and valid.shape == (17, 12)
+    assert valid[:6].all() and valid[:16].sum(1).tolist() == [12] * 6 + list(range(11, 1, -1))
+    torch.testing.assert_close(positions[15, :10, 0], torch.arange(15.0, 25.0, dtype=torch.float64))
+    assert (positions[15, 10:] == 0).all() and valid[16].sum() == 2
+
+
+def test_constant_velocity_on_truncated_windows_scores_the_steps_they_have(tmp_path: Path) -> None:
+    folder = tmp_path / "hotel" / "test"
+    folder.mkdir(parents=True)
+    # ped 1 walks straight (no error); ped 2 walks +x for 8 steps, then stops for 2
+    rows = [f"{10 * t}\t1\t{0.4 * t}\t1.0" for t in range(12)]
+    rows += [f"{10 * t}\t2\t{min(t, 7) * 0.5}\t5.0" for t in range(10)]
+    (folder / "tiny.txt").write_text("\n".join(rows) + "\n")
+    errors = bench.truncated_protocol_constant_velocity(tmp_path, "hotel")
+    # ped 1: three windows, all exact; ped 2: one window, off by 0.5 and 1.0 m
+    assert errors["cv1"][0] == pytest.approx(0.75 / 4)
+    assert errors["cv1"][1] == pytest.approx(1.0 / 4)
+    assert errors["cv20"][1] <= errors["cv1"][1]
+
+
 def fake_cache(out: Path, budget: bench.Budget) -> None:
     """Two scenes of 100 test samples, variants 0 and F, two seeds; errors easy to check."""
     for scene in ("eth", "hotel"):
@@ -107,6 +132,19 @@ def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     # All of F: 99 samples at 0.5 + seed and one at 5, so FDE 0.545 and 1.535 for seeds 0, 1
     assert "| F | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 |" in table
     assert "| cv1 | 0.99/49.50 |" in table
+
+
+def test_the_protocol_table_puts_both_window_rules_side_by_side(tmp_path: Path) -> None:
+    fake_cache(tmp_path, bench.Budget())
+    rows = bench.collect(tmp_path, ["eth", "hotel"])
+    truncated = {
+        "eth": {"cv1": (0.5, 1.0), "cv20": (0.25, 0.5)},
+        "hotel": {"cv1": (0.3, 0.6), "cv20": (0.15, 0.3)},
+    }
+    table = bench.protocol_table(rows, truncated)
+    assert "| cv1 | 20 steps (this benchmark) | 0.99/49.50 | 0.99/49.50 | 0.99/49.50 |" in table
+    assert "| cv1 | 10–20 steps (CV paper's code) | 0.50/1.00 | 0.30/0.60 | 0.40/0.80 |" in table
+    assert "| cv20 | 10–20 steps (CV paper's code) | 0.25/0.50 | 0.15/0.30 | 0.20/0.40 |" in table
 
 
 def test_the_tail_plot_is_written(tmp_path: Path) -> None:

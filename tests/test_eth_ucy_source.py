@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from examples.sail.eth_ucy import FUTURE, OBSERVED, EthUcySource, read_windows
+from examples.sail.eth_ucy import FUTURE, OBSERVED, EthUcySource, read_tracks, read_windows
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "eth_ucy"
 
@@ -77,6 +77,18 @@ def test_agent_frame_puts_the_current_position_at_the_origin_heading_along_x(
         windows.neighbours[row] - torch.cat([windows.history[row], windows.future[row]]), dim=-1
     )
     torch.testing.assert_close(gap_world[valid], gap_local[valid], atol=1e-5, rtol=1e-5)
+
+
+def test_tracks_are_each_pedestrians_annotations_in_frame_order(tmp_path: Path) -> None:
+    path = write_fixture(tmp_path / "eth" / "test")
+    shuffled = path.read_text().splitlines()[::-1]  # the file order must not matter
+    path.write_text("\n".join(shuffled) + "\n")
+    tracks = read_tracks(path)
+    assert [len(track) for track in tracks] == [25, 20, 6]
+    torch.testing.assert_close(
+        torch.from_numpy(tracks[0][:, 0]), 0.5 * torch.arange(25, dtype=torch.float64)
+    )
+    assert (tracks[2] == -1.0).all()
 
 
 def test_source_reads_every_file_of_a_split(tmp_path: Path) -> None:

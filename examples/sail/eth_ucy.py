@@ -19,7 +19,17 @@ from torch import Tensor
 
 from .data import AgentSamples, keep_nearest, to_frame
 
-__all__ = ["DT", "FUTURE", "OBSERVED", "SCENES", "SPLITS", "EthUcySource", "TrajectoryWindows"]
+__all__ = [
+    "DT",
+    "FUTURE",
+    "OBSERVED",
+    "SCENES",
+    "SPLITS",
+    "EthUcySource",
+    "TrajectoryWindows",
+    "read_tracks",
+    "read_windows",
+]
 
 OBSERVED, FUTURE, DT = 8, 12, 0.4
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
@@ -160,12 +170,30 @@ class EthUcySource:
         )
 
 
-def read_windows(path: str | Path) -> TrajectoryWindows:
-    """The target windows of one ETH/UCY text file (see the module docstring)."""
-    path = Path(path)
+def _read_rows(path: Path) -> np.ndarray:
+    """``(R, 4)`` rows ``frame, ped_id, x, y`` of one file."""
     rows = np.loadtxt(path, ndmin=2)
     if rows.shape[1] != 4:
         raise ValueError(f"{path} must have 4 columns (frame, ped_id, x, y), got {rows.shape[1]}")
+    return rows
+
+
+def read_tracks(path: str | Path) -> list[np.ndarray]:
+    """Every pedestrian's annotated positions in one file, ``(L_i, 2)`` each, in frame order.
+
+    Gaps in a pedestrian's annotation are not filled: the track is its annotations one
+    after the other (how the constant-velocity paper's code reads the same files).
+    """
+    rows = _read_rows(Path(path))
+    rows = rows[np.lexsort((rows[:, 0], rows[:, 1]))]  # by pedestrian, then by frame
+    people, starts = np.unique(rows[:, 1], return_index=True)
+    return [track[:, 2:] for track in np.split(rows, starts[1:])] if len(people) else []
+
+
+def read_windows(path: str | Path) -> TrajectoryWindows:
+    """The target windows of one ETH/UCY text file (see the module docstring)."""
+    path = Path(path)
+    rows = _read_rows(path)
     frames = np.unique(rows[:, 0])
     steps = Counter(np.diff(frames).tolist())
     frame_step = min(steps, key=lambda step: (-steps[step], step)) if steps else 1.0

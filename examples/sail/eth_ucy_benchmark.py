@@ -33,13 +33,14 @@ import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from longtail_contrast.metrics import long_tail_table, min_ade, min_fde
 
 from .baselines import constant_velocity
-from .eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource
+from .eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource, read_tracks
 from .evaluate import predict
 from .model import SAILConfig
 from .train import Prepared, TrainConfig, Trainer, prepare
@@ -100,13 +101,12 @@ def best_of_k(model: torch.nn.Module, data: Prepared) -> tuple[Tensor, Tensor]:
     return min_ade(positions, future, valid), min_fde(positions, future, valid)
 
 
-def constant_velocity_errors(data: Prepared, samples: int, seed: int) -> tuple[Tensor, Tensor]:
-    """Best-of-``samples`` errors of constant velocity; ``samples > 1`` turns the velocity by
-    angles drawn from N(0, 25°) (the first sample keeps it)."""
-    history, future = data.samples.history, data.samples.future
-    straight = constant_velocity(history, FUTURE, data.samples.history_valid)  # (N, 1, T, 2)
+def sampled_constant_velocity(history: Tensor, samples: int, seed: int) -> Tensor:
+    """``(N, T_obs, 2)`` -> ``(N, samples, 12, 2)``: constant velocity, its last velocity
+    turned by angles drawn from N(0, 25°) (the first sample keeps it)."""
+    straight = constant_velocity(history, FUTURE)  # (N, 1, T, 2)
     generator = torch.Generator().manual_seed(seed)
-    angles = CV_ANGLE_STD * torch.randn(len(data), samples, generator=generator)
+    angles = CV_ANGLE_STD * torch.randn(history.shape[0], samples, generator=generator)
     angles[:, 0] = 0.0
     cos, sin = torch.cos(angles)[..., None], torch.sin(angles)[..., None]
     offset = straight - history[:, -1, None, None]
@@ -114,8 +114,55 @@ def constant_velocity_errors(data: Prepared, samples: int, seed: int) -> tuple[T
         [cos * offset[..., 0] - sin * offset[..., 1], sin * offset[..., 0] + cos * offset[..., 1]],
         dim=-1,
     )
-    positions = history[:, -1, None, None] + turned
-    return min_ade(positions, future), min_fde(positions, future)
+    return history[:, -1, None, None] + turned
+
+
+def constant_velocity_errors(data: Prepared, samples: int, seed: int) -> tuple[Tensor, Tensor]:
+    """``(N,)`` best-of-``samples`` minADE and minFDE of `sampled_constant_velocity`."""
+    positions = sampled_constant_velocity(data.samples.history, samples, seed)
+    return min_ade(positions, data.samples.future), min_fde(positions, data.samples.future)
+
+
+def truncated_windows(tracks: list[np.ndarray]) -> tuple[Tensor, Tensor]:
+    """The windows of the constant-velocity paper's code: every start along every track,
+    20 annotations where the track has them, down to 10 (8 observed + 2 future) at its end.
+
+    Returns ``(W, 20, 2)`` positions (zeros past a track's end) and ``(W, 12)`` bool, True
+    on the future steps a window has.
+    """
+    length, shortest = OBSERVED + FUTURE, OBSERVED + 2
+    positions, valid = [], []
+    for track in tracks:
+        for start in range(len(track) - shortest + 1):
+            window = track[start : start + length]
+            padded = np.zeros((length, 2))
+            padded[: len(window)] = window
+            positions.append(padded)
+            valid.append(np.arange(FUTURE) < len(window) - OBSERVED)
+    if not positions:
+        return torch.zeros(0, length, 2), torch.zeros(0, FUTURE, dtype=torch.bool)
+    return torch.from_numpy(np.stack(positions)), torch.from_numpy(np.stack(valid))
+
+
+def truncated_protocol_constant_velocity(
+    root: Path, scene: str, seed: int = 0
+) -> dict[str, tuple[float, float]]:
+    """Mean minADE/minFDE of ``cv1`` and ``cv20`` on a scene's test split under the
+    constant-velocity paper's protocol (`truncated_windows`; ADE over the steps a window
+    has, FDE at its last one), which is where its published 0.39/0.83 and 0.28/0.56 come
+    from. The trained variants are never scored this way."""
+    folder = root / scene / "test"
+    tracks = [track for path in sorted(folder.glob("*.txt")) for track in read_tracks(path)]
+    positions, valid = truncated_windows(tracks)
+    history, future = positions[:, :OBSERVED], positions[:, OBSERVED:]
+    errors = {}
+    for name, samples in (("cv1", 1), ("cv20", MODES)):
+        predicted = sampled_constant_velocity(history, samples, seed)
+        errors[name] = (
+            float(min_ade(predicted, future, valid).mean()),
+            float(min_fde(predicted, future, valid).mean()),
+        )
+    return errors
 
 
 def train_variant(
@@ -317,6 +364,36 @@ def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def protocol_table(
+    rows: list[dict[str, object]], truncated: dict[str, dict[str, tuple[float, float]]]
+) -> str:
+    """Constant velocity on this benchmark's full windows (from ``rows``) and on the
+    constant-velocity paper's truncated ones (``truncated[scene][baseline]``, from
+    `truncated_protocol_constant_velocity`), per scene and AVG."""
+    scenes = list(truncated)
+    lines = [
+        "Constant velocity under two window protocols: minADE/minFDE (m), test splits.",
+        "",
+        "| Baseline | Windows | " + " | ".join([*scenes, "AVG"]) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in [*scenes, "AVG"]) + " |",
+    ]
+    for baseline in BASELINES:
+        full = [seed_means(rows, scenes, s, baseline, "cv", "All") for s in [*scenes, "AVG"]]
+        cut = [truncated[s][baseline] for s in scenes]
+        cut.append(tuple(statistics.mean(v[i] for v in cut) for i in (0, 1)))
+        lines.append(
+            f"| {baseline} | 20 steps (this benchmark) | "
+            + " | ".join(_cell(c) if c else "-" for c in full)
+            + " |"
+        )
+        lines.append(
+            f"| {baseline} | 10–20 steps (CV paper's code) | "
+            + " | ".join(_cell([c]) for c in cut)
+            + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
 def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> Path:
     """AVG minFDE per subset (ranked by constant velocity) per variant, and the gain of each
     trained variant over variant 0 on each subset."""
@@ -376,7 +453,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.report is not None:
         rows = collect(args.out, args.scenes)
         write_csv(rows, args.report / "eth_ucy.csv")
-        (args.report / "eth_ucy_tables.md").write_text(markdown_tables(rows, args.scenes))
+        present = [s for s in args.scenes if any(r["scene"] == s for r in rows)]
+        truncated = {s: truncated_protocol_constant_velocity(args.root, s) for s in present}
+        tables = markdown_tables(rows, args.scenes) + "\n" + protocol_table(rows, truncated)
+        (args.report / "eth_ucy_tables.md").write_text(tables)
         plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
         print(f"wrote eth_ucy.csv, eth_ucy_tables.md and eth_ucy_tails.png to {args.report}")
 
