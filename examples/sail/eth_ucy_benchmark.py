@@ -15,10 +15,14 @@ drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
 
 Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test errors,
 the selected epoch, its validation error, the training time), written atomically, so an
-interrupted benchmark resumes where it stopped; ``--report`` then (re)writes the tables from
-whatever is cached: ``eth_ucy.csv`` (one row per scene, variant, seed, ranking and subset),
-``eth_ucy_tables.md`` and ``eth_ucy_tails.png``. Two rankings define the tails: ``cv``
-(constant velocity's FDE) and ``plain`` (variant 0's FDE with the same seed).
+interrupted benchmark resumes where it stopped (``--variants`` and ``--seeds`` choose what to
+add); ``--report`` then (re)writes the tables from whatever is cached: ``eth_ucy.csv`` (one
+row per scene, variant, seed, ranking and subset), ``eth_ucy_tables.md`` and
+``eth_ucy_tails.png``. Two rankings define the tails: ``cv`` (constant velocity's FDE) and
+``plain`` (variant 0's FDE with the same seed).
+
+The tables end with constant velocity under a second protocol, the one of the constant-velocity
+paper's code (`truncated_windows`), because its published figures are measured that way.
 """
 
 from __future__ import annotations
