@@ -134,6 +134,17 @@ def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     assert "| cv1 | 0.99/49.50 |" in table
 
 
+def test_the_gain_table_pairs_each_variant_with_variant_0_of_the_same_seed(
+    tmp_path: Path,
+) -> None:
+    fake_cache(tmp_path, bench.Budget())
+    rows = bench.collect(tmp_path, ["eth", "hotel"])
+    table = bench.gain_table(rows, ["eth", "hotel"])
+    # Top 1 %: 5 against 10 for both seeds; All: 0.545 vs 1.09 and 1.535 vs 2.08
+    assert "| F | 2 | -50.0 ± 0.0 | -38.1 ± 16.8 | -50.0 ± 0.0 | -38.1 ± 16.8 |" in table
+    assert "| A |" not in table  # no runs, no row
+
+
 def test_the_protocol_table_puts_both_window_rules_side_by_side(tmp_path: Path) -> None:
     fake_cache(tmp_path, bench.Budget())
     rows = bench.collect(tmp_path, ["eth", "hotel"])

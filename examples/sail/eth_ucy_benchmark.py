@@ -318,8 +318,8 @@ def seed_means(
     variant: str,
     ranking: str,
     subset: str,
-) -> list[tuple[float, float]]:
-    """One (minADE, minFDE) per seed of a table cell; for ``scene="AVG"`` the mean over
+) -> dict[int, tuple[float, float]]:
+    """The (minADE, minFDE) of a table cell per seed; for ``scene="AVG"`` the mean over
     ``scenes``, only for the seeds that have every one of them."""
     per_seed: dict[int, list[tuple[float, float]]] = {}
     wanted = (variant, ranking, subset)
@@ -329,8 +329,44 @@ def seed_means(
             row["scene"],
         ):
             per_seed.setdefault(row["seed"], []).append((row["minADE"], row["minFDE"]))
-    complete = [v for v in per_seed.values() if scene != "AVG" or len(v) == len(scenes)]
-    return [(statistics.mean(a for a, _ in v), statistics.mean(f for _, f in v)) for v in complete]
+    return {
+        seed: (statistics.mean(a for a, _ in v), statistics.mean(f for _, f in v))
+        for seed, v in sorted(per_seed.items())
+        if scene != "AVG" or len(v) == len(scenes)
+    }
+
+
+def gain_table(rows: list[dict[str, object]], scenes: list[str]) -> str:
+    """Each long-tail variant's AVG minFDE change against variant 0 of the same seed, in %,
+    on the Top 1 % and on All, per ranking: mean ± std over the seeds both have."""
+    present = [s for s in scenes if any(r["scene"] == s for r in rows)]
+    columns = [(ranking, subset) for ranking in ("cv", "plain") for subset in ("Top 1%", "All")]
+    lines = [
+        "AVG minFDE change against variant 0 trained with the same seed (%; negative is "
+        "better), mean ± std over the seeds; n is the number of seeds.",
+        "",
+        "| Variant | n | " + " | ".join(f"{subset} (`{r}`)" for r, subset in columns) + " |",
+        "| --- | --- | " + " | ".join("---" for _ in columns) + " |",
+    ]
+    for variant in TRAINED[1:]:
+        cells, count = [], 0
+        for ranking, subset in columns:
+            ours = seed_means(rows, present, "AVG", variant, ranking, subset)
+            plain = seed_means(rows, present, "AVG", "0", ranking, subset)
+            changes = [100 * (ours[s][1] - plain[s][1]) / plain[s][1] for s in ours if s in plain]
+            count = max(count, len(changes))
+            cells.append(_spread(changes))
+        if count:
+            lines.append(f"| {variant} | {count} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _spread(values: list[float]) -> str:
+    if not values:
+        return "-"
+    if len(values) == 1:
+        return f"{values[0]:+.1f}"
+    return f"{statistics.mean(values):+.1f} ± {statistics.stdev(values):.1f}"
 
 
 def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
@@ -339,7 +375,7 @@ def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
     variants = [v for v in (*BASELINES, *TRAINED) if any(r["variant"] == v for r in rows)]
 
     def values(scene: str, variant: str, ranking: str, subset: str) -> list[tuple[float, float]]:
-        return seed_means(rows, present, scene, variant, ranking, subset)
+        return list(seed_means(rows, present, scene, variant, ranking, subset).values())
 
     lines = [
         "Best-of-20 minADE/minFDE (m) on each scene's test split, all samples; mean ± standard "
@@ -382,7 +418,10 @@ def protocol_table(
         "| --- | --- | " + " | ".join("---" for _ in [*scenes, "AVG"]) + " |",
     ]
     for baseline in BASELINES:
-        full = [seed_means(rows, scenes, s, baseline, "cv", "All") for s in [*scenes, "AVG"]]
+        full = [
+            list(seed_means(rows, scenes, s, baseline, "cv", "All").values())
+            for s in [*scenes, "AVG"]
+        ]
         cut = [truncated[s][baseline] for s in scenes]
         cut.append(tuple(statistics.mean(v[i] for v in cut) for i in (0, 1)))
         lines.append(
@@ -410,7 +449,7 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
 
     def avg(variant: str, subset: str) -> float | None:
         per_seed = seed_means(rows, present, "AVG", variant, "cv", subset)
-        return statistics.mean(fde for _, fde in per_seed) if per_seed else None
+        return statistics.mean(fde for _, fde in per_seed.values()) if per_seed else None
 
     variants = [v for v in (*BASELINES, *TRAINED) if avg(v, "All") is not None]
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
@@ -459,7 +498,13 @@ def main(argv: list[str] | None = None) -> None:
         write_csv(rows, args.report / "eth_ucy.csv")
         present = [s for s in args.scenes if any(r["scene"] == s for r in rows)]
         truncated = {s: truncated_protocol_constant_velocity(args.root, s) for s in present}
-        tables = markdown_tables(rows, args.scenes) + "\n" + protocol_table(rows, truncated)
+        tables = "\n".join(
+            [
+                markdown_tables(rows, args.scenes),
+                gain_table(rows, args.scenes),
+                protocol_table(rows, truncated),
+            ]
+        )
         (args.report / "eth_ucy_tables.md").write_text(tables)
         plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
         print(f"wrote eth_ucy.csv, eth_ucy_tables.md and eth_ucy_tails.png to {args.report}")
