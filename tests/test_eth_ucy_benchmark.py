@@ -49,6 +49,9 @@ def test_variants_switch_off_exactly_their_parts() -> None:
         config = bench.variant_config(variant, 0, budget)
         assert not getattr(config, part)
         assert sum(not getattr(config, p) for p in ("agta", "adp", "amcl", "efc", "fdcl")) == 1
+    heads_only = bench.variant_config("H", 0, budget)
+    assert heads_only.model.use_attribute_heads
+    assert not any(getattr(heads_only, p) for p in ("agta", "adp", "amcl", "efc", "fdcl"))
     assert full.samples_per_epoch == budget.samples_per_epoch and full.epochs == budget.epochs
 
 

@@ -9,9 +9,10 @@ epoch with the lowest best-of-20 minFDE on (a fixed subset of) ``val`` and is ev
 Variants (the paper's Table 8 letters): ``F`` full SAIL; ``A`` without AGTA (the augmenter's
 policy stays uniform: one random strategy per sample); ``B`` without attribute supervision;
 ``C`` without AMCL; ``D`` static clustering (EFC once after the warm-up); ``E`` without FDCL;
-``0`` the plain predictor (no attribute heads, no augmentation, no contrastive loss); ``cv1``
-constant velocity; ``cv20`` sampled constant velocity (the last velocity turned by an angle
-drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
+``0`` the plain predictor (no attribute heads, no augmentation, no contrastive loss); ``H`` a
+diagnostic, not in the paper: variant 0 with the attribute heads (the architecture of A–F
+without any of their losses); ``cv1`` constant velocity; ``cv20`` sampled constant velocity
+(the last velocity turned by an angle drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
 
 Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test errors,
 the selected epoch, its validation error, the training time), written atomically, so an
@@ -49,7 +50,7 @@ from .evaluate import predict
 from .model import SAILConfig
 from .train import Prepared, TrainConfig, Trainer, prepare
 
-TRAINED = ("0", "F", "A", "B", "C", "D", "E")
+TRAINED = ("0", "F", "A", "B", "C", "D", "E", "H")
 BASELINES = ("cv1", "cv20")
 PARTS_OFF = {
     "0": {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False},
@@ -59,6 +60,7 @@ PARTS_OFF = {
     "C": {"amcl": False},
     "D": {"efc": False},
     "E": {"fdcl": False},
+    "H": {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False},
 }
 SUBSETS = ("Top 1%", "Top 2%", "Top 3%", "Top 4%", "Top 5%", "Rest", "All")
 CV_ANGLE_STD = math.radians(25.0)
