@@ -159,6 +159,11 @@ def test_the_protocol_table_puts_both_window_rules_side_by_side(tmp_path: Path) 
     assert "| cv1 | 20 steps (this benchmark) | 0.99/49.50 | 0.99/49.50 | 0.99/49.50 |" in table
     assert "| cv1 | 10–20 steps (CV paper's code) | 0.50/1.00 | 0.30/0.60 | 0.40/0.80 |" in table
     assert "| cv20 | 10–20 steps (CV paper's code) | 0.25/0.50 | 0.15/0.30 | 0.20/0.40 |" in table
+    report = bench.report_markdown(rows, ["eth", "hotel"], truncated)
+    for name, part in (("overall", "| F | 0.52±0.35"), ("gains", "| F | 2 |"), ("protocol", table)):
+        start = report.index(f"<!-- --8<-- [start:{name}] -->")
+        assert start < report.index(part) < report.index(f"<!-- --8<-- [end:{name}] -->")
+    assert report.count("[start:") == report.count("[end:") == 4
 
 
 def test_the_tail_plot_is_written(tmp_path: Path) -> None:

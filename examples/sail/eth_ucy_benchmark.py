@@ -371,8 +371,31 @@ def _spread(values: list[float]) -> str:
     return f"{statistics.mean(values):+.1f} ± {statistics.stdev(values):.1f}"
 
 
+def section(name: str, text: str) -> str:
+    """``text`` between the markers of a pymdownx.snippets section, so that a docs page can
+    include it alone with ``--8<-- "eth_ucy_tables.md:name"``."""
+    return f"<!-- --8<-- [start:{name}] -->\n{text}<!-- --8<-- [end:{name}] -->\n"
+
+
+def report_markdown(
+    rows: list[dict[str, object]],
+    scenes: list[str],
+    truncated: dict[str, dict[str, tuple[float, float]]],
+) -> str:
+    """``eth_ucy_tables.md``: the sections ``overall`` and ``tails`` (`markdown_tables`),
+    ``gains`` (`gain_table`) and ``protocol`` (`protocol_table`)."""
+    return "\n".join(
+        [
+            markdown_tables(rows, scenes),
+            section("gains", gain_table(rows, scenes)),
+            section("protocol", protocol_table(rows, truncated)),
+        ]
+    )
+
+
 def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
-    """Two tables: All per scene + AVG, and the tails on AVG per ranking."""
+    """Two sections: ``overall``, All per scene + AVG; ``tails``, the tails on AVG per
+    ranking."""
     present = [s for s in scenes if any(r["scene"] == s for r in rows)]
     variants = [v for v in (*BASELINES, *TRAINED) if any(r["variant"] == v for r in rows)]
 
@@ -389,9 +412,10 @@ def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
     for variant in variants:
         cells = [values(s, variant, "cv", "All") for s in [*present, "AVG"]]
         lines.append(f"| {variant} | " + " | ".join(_cell(c) if c else "-" for c in cells) + " |")
+    overall = "\n".join(lines) + "\n"
+    blocks = []
     for ranking, title in (("cv", "constant velocity's FDE"), ("plain", "variant 0's FDE")):
-        lines += [
-            "",
+        lines = [
             f"Tails ranked by {title} (`{ranking}`), averaged over the scenes (AVG).",
             "",
             "| Variant | " + " | ".join(SUBSETS) + " |",
@@ -403,7 +427,9 @@ def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
                 lines.append(
                     f"| {variant} | " + " | ".join(_cell(c) if c else "-" for c in cells) + " |"
                 )
-    return "\n".join(lines) + "\n"
+        blocks.append("\n".join(lines) + "\n")
+    tails = "\n".join(blocks)
+    return section("overall", overall) + "\n" + section("tails", tails)
 
 
 def protocol_table(
@@ -500,13 +526,7 @@ def main(argv: list[str] | None = None) -> None:
         write_csv(rows, args.report / "eth_ucy.csv")
         present = [s for s in args.scenes if any(r["scene"] == s for r in rows)]
         truncated = {s: truncated_protocol_constant_velocity(args.root, s) for s in present}
-        tables = "\n".join(
-            [
-                markdown_tables(rows, args.scenes),
-                gain_table(rows, args.scenes),
-                protocol_table(rows, truncated),
-            ]
-        )
+        tables = report_markdown(rows, args.scenes, truncated)
         (args.report / "eth_ucy_tables.md").write_text(tables)
         plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
         print(f"wrote eth_ucy.csv, eth_ucy_tables.md and eth_ucy_tails.png to {args.report}")
