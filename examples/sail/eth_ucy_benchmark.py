@@ -338,9 +338,19 @@ def seed_means(
     }
 
 
+def paired_changes(
+    rows: list[dict[str, object]], scenes: list[str], variant: str, ranking: str, subset: str
+) -> list[float]:
+    """The AVG minFDE change of ``variant`` against variant 0 trained with the same seed, in
+    %, one per seed that both have (negative is better)."""
+    ours = seed_means(rows, scenes, "AVG", variant, ranking, subset)
+    plain = seed_means(rows, scenes, "AVG", "0", ranking, subset)
+    return [100 * (ours[s][1] - plain[s][1]) / plain[s][1] for s in ours if s in plain]
+
+
 def gain_table(rows: list[dict[str, object]], scenes: list[str]) -> str:
-    """Each long-tail variant's AVG minFDE change against variant 0 of the same seed, in %,
-    on the Top 1 % and on All, per ranking: mean ± std over the seeds both have."""
+    """Each long-tail variant's `paired_changes` on the Top 1 % and on All, per ranking:
+    mean ± std over the seeds."""
     present = [s for s in scenes if any(r["scene"] == s for r in rows)]
     columns = [(ranking, subset) for ranking in ("cv", "plain") for subset in ("Top 1%", "All")]
     lines = [
@@ -353,9 +363,7 @@ def gain_table(rows: list[dict[str, object]], scenes: list[str]) -> str:
     for variant in TRAINED[1:]:
         cells, count = [], 0
         for ranking, subset in columns:
-            ours = seed_means(rows, present, "AVG", variant, ranking, subset)
-            plain = seed_means(rows, present, "AVG", "0", ranking, subset)
-            changes = [100 * (ours[s][1] - plain[s][1]) / plain[s][1] for s in ours if s in plain]
+            changes = paired_changes(rows, present, variant, ranking, subset)
             count = max(count, len(changes))
             cells.append(_spread(changes))
         if count:
@@ -466,8 +474,9 @@ def protocol_table(
 
 
 def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> Path:
-    """AVG minFDE per subset (ranked by constant velocity) per variant, and the gain of each
-    trained variant over variant 0 on each subset."""
+    """AVG minFDE per subset (ranked by constant velocity) per variant, and each trained
+    variant's `paired_changes` against variant 0 per subset (mean, with the std over seeds
+    as error bars)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -482,14 +491,18 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     variants = [v for v in (*BASELINES, *TRAINED) if avg(v, "All") is not None]
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
     positions = range(len(SUBSETS))
-    plain = [avg("0", subset) for subset in SUBSETS]
     for number, variant in enumerate(variants):
         color = f"C{number}"  # one colour per variant in both panels
         values = [avg(variant, subset) for subset in SUBSETS]
         left.plot(positions, values, marker="o", label=variant, color=color)
-        if variant in TRAINED and variant != "0" and None not in plain:
-            gain = [100 * (p - v) / p for v, p in zip(values, plain, strict=True)]
-            right.plot(positions, gain, marker="o", label=variant, color=color)
+        changes = [paired_changes(rows, present, variant, "cv", subset) for subset in SUBSETS]
+        if variant in TRAINED[1:] and all(changes):
+            means = [statistics.mean(c) for c in changes]
+            spread = [statistics.stdev(c) if len(c) > 1 else 0.0 for c in changes]
+            label = f"{variant} (n={len(changes[0])})"
+            right.errorbar(
+                positions, means, yerr=spread, marker="o", capsize=3, label=label, color=color
+            )
     for ax in (left, right):
         ax.set_xticks(list(positions), SUBSETS)
         ax.grid(alpha=0.3)
@@ -497,8 +510,8 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     left.set_ylabel("AVG best-of-20 minFDE (m)")
     left.set_title("Tails by constant velocity's FDE")
     right.axhline(0.0, color="black", linewidth=0.8)
-    right.set_ylabel("minFDE reduction vs variant 0 (%)")
-    right.set_title("Gain of each long-tail variant over the plain predictor")
+    right.set_ylabel("minFDE change vs variant 0, same seed (%)")
+    right.set_title("Change against the plain predictor (below 0 is better)")
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=110)
