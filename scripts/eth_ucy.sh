@@ -2,7 +2,7 @@
 # The ETH/UCY leave-one-out benchmark exactly as docs/results/ shows it:
 #   bash scripts/eth_ucy.sh PATH/TO/eth_ucy
 # Every run is cached under runs/eth_ucy*/ and skipped when present, so an interrupted call
-# resumes. About 3.5 hours on 2 CPU cores from an empty cache.
+# resumes. About 3 hours on 2 idle CPU cores from an empty cache.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ $# -ne 1 ]; then

@@ -144,7 +144,7 @@ def test_the_gain_table_pairs_each_variant_with_variant_0_of_the_same_seed(
     rows = bench.collect(tmp_path, ["eth", "hotel"])
     table = bench.gain_table(rows, ["eth", "hotel"])
     # Top 1 %: 5 against 10 for both seeds; All: 0.545 vs 1.09 and 1.535 vs 2.08
-    assert "| F | 2 | -50.0 ± 0.0 | -38.1 ± 16.8 | -50.0 ± 0.0 | -38.1 ± 16.8 |" in table
+    assert "| F | 2 | -50.0 ± 0.0 | -50.0 ± 0.0 | -38.1 ± 16.8 |" in table
     assert "| A |" not in table  # no runs, no row
 
 

@@ -349,16 +349,16 @@ def paired_changes(
 
 
 def gain_table(rows: list[dict[str, object]], scenes: list[str]) -> str:
-    """Each long-tail variant's `paired_changes` on the Top 1 % and on All, per ranking:
+    """Each long-tail variant's `paired_changes` on the Top 1 % by either ranking and on All:
     mean ± std over the seeds."""
     present = [s for s in scenes if any(r["scene"] == s for r in rows)]
-    columns = [(ranking, subset) for ranking in ("cv", "plain") for subset in ("Top 1%", "All")]
+    columns = [("cv", "Top 1%"), ("plain", "Top 1%"), ("cv", "All")]  # All has no ranking
     lines = [
         "AVG minFDE change against variant 0 trained with the same seed (%; negative is "
         "better), mean ± std over the seeds; n is the number of seeds.",
         "",
-        "| Variant | n | " + " | ".join(f"{subset} (`{r}`)" for r, subset in columns) + " |",
-        "| --- | --- | " + " | ".join("---" for _ in columns) + " |",
+        "| Variant | n | Top 1% (`cv`) | Top 1% (`plain`) | All |",
+        "| --- | --- | --- | --- | --- |",
     ]
     for variant in TRAINED[1:]:
         cells, count = [], 0
