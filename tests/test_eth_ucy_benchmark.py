@@ -171,3 +171,42 @@ def test_the_tail_plot_is_written(tmp_path: Path) -> None:
     rows = bench.collect(tmp_path, ["eth", "hotel"])
     path = bench.plot_tails(rows, ["eth", "hotel"], tmp_path / "plots" / "tails.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
+
+
+def write_scene(root: Path, scene: str) -> None:
+    """Six pedestrians walking straight or turning for 40 frames, in each split."""
+    for split in ("train", "val", "test"):
+        folder = root / scene / split
+        folder.mkdir(parents=True)
+        lines = []
+        for person in range(6):
+            turn = 0.02 * (person - 2.5)
+            for step in range(40):
+                heading = turn * step
+                x = person + 0.4 * step * np.cos(heading)
+                y = 0.5 * person + 0.4 * step * np.sin(heading)
+                lines.append(f"{10 * step}\t{person}\t{x:.4f}\t{y:.4f}")
+        (folder / f"{split}.txt").write_text("\n".join(lines) + "\n")
+
+
+def test_the_benchmark_trains_caches_reports_and_resumes(tmp_path: Path) -> None:
+    write_scene(tmp_path / "data", "hotel")
+    out, report = tmp_path / "runs", tmp_path / "report"
+    arguments = [
+        *("--root", str(tmp_path / "data"), "--out", str(out), "--scenes", "hotel"),
+        *("--epochs", "2", "--samples-per-epoch", "32", "--variants", "0", "F", "H"),
+        *("--report", str(report)),
+    ]
+    bench.main(arguments)
+    runs = sorted(path.name for path in (out / "hotel").iterdir())
+    assert runs == ["0-s0.pt", "F-s0.pt", "H-s0.pt", "baselines.pt"]
+    result = torch.load(out / "hotel" / "F-s0.pt", weights_only=False)
+    assert result["fde"].shape == (126,) and torch.isfinite(result["fde"]).all()
+    assert result["epoch"] in (1, 2) and result["budget"]["epochs"] == 2
+    with open(report / "eth_ucy.csv") as file:
+        variants = {row["variant"] for row in csv.DictReader(file)}
+    assert variants == {"0", "F", "H", "cv1", "cv20"}
+    assert "[start:protocol]" in (report / "eth_ucy_tables.md").read_text()
+    written = {path: path.stat().st_mtime_ns for path in (out / "hotel").iterdir()}
+    bench.main(arguments)  # everything cached: nothing is trained again
+    assert {path: path.stat().st_mtime_ns for path in (out / "hotel").iterdir()} == written
