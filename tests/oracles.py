@@ -1,7 +1,7 @@
 """Slow, literal float64 re-implementations of the losses, for the tests to compare against.
 
 Every oracle loops over anchors (and over candidates / positives) in Python and writes the
-formula exactly as the paper (``/work/shared/spec/sail_paper.tex``) and ``DESIGN.md`` state it,
+formula exactly as the SAIL paper and the project's design contract state it,
 with plain ``exp`` / ``log`` (float64 has the range for the temperatures the tests use). They are
 built from differentiable torch scalar ops, so the tests can compare gradients too.
 
