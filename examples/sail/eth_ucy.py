@@ -186,8 +186,8 @@ def read_tracks(path: str | Path) -> list[np.ndarray]:
     """
     rows = _read_rows(Path(path))
     rows = rows[np.lexsort((rows[:, 0], rows[:, 1]))]  # by pedestrian, then by frame
-    people, starts = np.unique(rows[:, 1], return_index=True)
-    return [track[:, 2:] for track in np.split(rows, starts[1:])] if len(people) else []
+    starts = np.unique(rows[:, 1], return_index=True)[1]
+    return [track[:, 2:] for track in np.split(rows, starts[1:])] if len(rows) else []
 
 
 def read_windows(path: str | Path) -> TrajectoryWindows:

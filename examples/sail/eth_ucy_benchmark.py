@@ -52,15 +52,16 @@ from .train import Prepared, TrainConfig, Trainer, prepare
 
 TRAINED = ("0", "F", "A", "B", "C", "D", "E", "H")
 BASELINES = ("cv1", "cv20")
+EVERY_PART_OFF = {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False}
 PARTS_OFF = {
-    "0": {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False},
+    "0": EVERY_PART_OFF,
     "F": {},
     "A": {"agta": False},
     "B": {"adp": False},
     "C": {"amcl": False},
     "D": {"efc": False},
     "E": {"fdcl": False},
-    "H": {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False},
+    "H": EVERY_PART_OFF,  # with the attribute heads, unlike "0" (see variant_config)
 }
 SUBSETS = ("Top 1%", "Top 2%", "Top 3%", "Top 4%", "Top 5%", "Rest", "All")
 CV_ANGLE_STD = math.radians(25.0)
@@ -157,8 +158,8 @@ def truncated_protocol_constant_velocity(
     constant-velocity paper's protocol (`truncated_windows`; ADE over the steps a window
     has, FDE at its last one), which is where its published 0.39/0.83 and 0.28/0.56 come
     from. The trained variants are never scored this way."""
-    folder = root / scene / "test"
-    tracks = [track for path in sorted(folder.glob("*.txt")) for track in read_tracks(path)]
+    files = EthUcySource(root, scene, "test").files
+    tracks = [track for path in files for track in read_tracks(path)]
     positions, valid = truncated_windows(tracks)
     history, future = positions[:, :OBSERVED], positions[:, OBSERVED:]
     errors = {}
@@ -313,6 +314,12 @@ def _cell(values: list[tuple[float, float]]) -> str:
     )
 
 
+def scenes_present(rows: list[dict[str, object]], scenes: list[str]) -> list[str]:
+    """The scenes of ``scenes`` that have rows, in their order."""
+    have = {row["scene"] for row in rows}
+    return [scene for scene in scenes if scene in have]
+
+
 def seed_means(
     rows: list[dict[str, object]],
     scenes: list[str],
@@ -351,7 +358,7 @@ def paired_changes(
 def gain_table(rows: list[dict[str, object]], scenes: list[str]) -> str:
     """Each long-tail variant's `paired_changes` on the Top 1 % by either ranking and on All:
     mean ± std over the seeds."""
-    present = [s for s in scenes if any(r["scene"] == s for r in rows)]
+    present = scenes_present(rows, scenes)
     columns = [("cv", "Top 1%"), ("plain", "Top 1%"), ("cv", "All")]  # All has no ranking
     lines = [
         "AVG minFDE change against variant 0 trained with the same seed (%; negative is "
@@ -404,7 +411,7 @@ def report_markdown(
 def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
     """Two sections: ``overall``, All per scene + AVG; ``tails``, the tails on AVG per
     ranking."""
-    present = [s for s in scenes if any(r["scene"] == s for r in rows)]
+    present = scenes_present(rows, scenes)
     variants = [v for v in (*BASELINES, *TRAINED) if any(r["variant"] == v for r in rows)]
 
     def values(scene: str, variant: str, ranking: str, subset: str) -> list[tuple[float, float]]:
@@ -482,7 +489,7 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     matplotlib.use("Agg")
     from matplotlib import pyplot as plt
 
-    present = [s for s in scenes if any(r["scene"] == s for r in rows)]
+    present = scenes_present(rows, scenes)
 
     def avg(variant: str, subset: str) -> float | None:
         per_seed = seed_means(rows, present, "AVG", variant, "cv", subset)
@@ -495,8 +502,10 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
         color = f"C{number}"  # one colour per variant in both panels
         values = [avg(variant, subset) for subset in SUBSETS]
         left.plot(positions, values, marker="o", label=variant, color=color)
+        if variant not in TRAINED[1:]:
+            continue
         changes = [paired_changes(rows, present, variant, "cv", subset) for subset in SUBSETS]
-        if variant in TRAINED[1:] and all(changes):
+        if all(changes):
             means = [statistics.mean(c) for c in changes]
             spread = [statistics.stdev(c) if len(c) > 1 else 0.0 for c in changes]
             label = f"{variant} (n={len(changes[0])})"
@@ -537,8 +546,10 @@ def main(argv: list[str] | None = None) -> None:
     if args.report is not None:
         rows = collect(args.out, args.scenes)
         write_csv(rows, args.report / "eth_ucy.csv")
-        present = [s for s in args.scenes if any(r["scene"] == s for r in rows)]
-        truncated = {s: truncated_protocol_constant_velocity(args.root, s) for s in present}
+        truncated = {
+            scene: truncated_protocol_constant_velocity(args.root, scene)
+            for scene in scenes_present(rows, args.scenes)
+        }
         tables = report_markdown(rows, args.scenes, truncated)
         (args.report / "eth_ucy_tables.md").write_text(tables)
         plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
