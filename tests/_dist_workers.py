@@ -13,6 +13,7 @@ module (the parent does) has no side effect.
 
 from __future__ import annotations
 
+import gc
 import os
 from dataclasses import dataclass
 from datetime import timedelta
@@ -40,6 +41,9 @@ def entry(rank: int, worker_name: str, init_method: str, out_dir: str, args: tup
     try:
         result = globals()[worker_name](rank, *args)
     finally:
+        # a DistributedDataParallel left in a reference cycle would otherwise be freed at
+        # interpreter exit, after the process group, and abort the process now and then
+        gc.collect()
         dist.destroy_process_group()
     torch.save(result, os.path.join(out_dir, f"rank{rank}.pt"))
 
