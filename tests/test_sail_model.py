@@ -122,11 +122,11 @@ def test_gradients_reach_every_stage() -> None:
         grads = [p.grad for p in getattr(model, name).parameters()]
         assert all(g is not None for g in grads), name
         assert sum(float(g.abs().sum()) for g in grads) > 0, name
-    for name in ("step_queries", "output_head", "mode_head"):
+    for name in ("step_queries", "output_head", "mode_scorer"):
         module = getattr(model, name)
         params = [module] if isinstance(module, torch.nn.Parameter) else module.parameters()
         grads = [p.grad for p in params]
-        # (the last bias of mode_head is shift-invariant under softmax: zero gradient)
+        # (the last bias of mode_scorer is shift-invariant under softmax: zero gradient)
         assert all(g is not None for g in grads), name
         assert sum(float(g.abs().sum()) for g in grads) > 0, name
 

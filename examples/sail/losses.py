@@ -22,7 +22,7 @@ from torch.nn import functional as F
 
 from .model import SAILOutput
 
-__all__ = ["task_loss"]
+__all__ = ["best_mode", "task_loss"]
 
 
 def task_loss(
@@ -72,13 +72,7 @@ def task_loss(
         per_step = weight / steps.clamp(min=1).unsqueeze(1)  # mean over the valid steps
 
         error = future.unsqueeze(1) - loc  # (N, K, T, 2)
-        # sqrt has an infinite gradient at 0: use a safe norm
-        distance = torch.where(
-            future_valid.unsqueeze(1),
-            error.square().sum(-1).clamp(min=1e-12).sqrt(),
-            0.0,
-        )  # (N, K, T)
-        ade = (distance * per_step.unsqueeze(1)).sum(-1)  # (N, K)
+        ade = _mode_ade(error, future_valid, per_step)  # (N, K)
         best = ade.detach().argmin(dim=1)  # (N,)
         rows = torch.arange(n, device=loc.device)
 
@@ -100,3 +94,28 @@ def task_loss(
         terms = {"target": mean(target), "reg": mean(reg), "cls": mean(cls)}
     terms["total"] = terms["target"] + terms["reg"] + terms["cls"]
     return terms
+
+
+@torch.no_grad()
+def best_mode(loc: Tensor, future: Tensor, future_valid: Tensor) -> Tensor:
+    """``(N,)`` $k^*$, the mode of lowest ADE over the valid steps, as in `task_loss`.
+
+    ``loc (N, K, T, 2)``, ``future (N, T, 2)``, ``future_valid (N, T)`` bool. A sample without
+    a valid step gets mode 0 (`task_loss` leaves such samples out).
+    """
+    dtype = torch.float64 if torch.float64 in (loc.dtype, future.dtype) else torch.float32
+    weight = future_valid.to(dtype)
+    per_step = weight / weight.sum(dim=1).clamp(min=1).unsqueeze(1)
+    error = future.to(dtype).unsqueeze(1) - loc.to(dtype)
+    return _mode_ade(error, future_valid, per_step).argmin(dim=1)
+
+
+def _mode_ade(error: Tensor, future_valid: Tensor, per_step: Tensor) -> Tensor:
+    """``(N, K)`` ADE of each mode from its ``(N, K, T, 2)`` errors and the step weights."""
+    # sqrt has an infinite gradient at 0: use a safe norm
+    distance = torch.where(
+        future_valid.unsqueeze(1),
+        error.square().sum(-1).clamp(min=1e-12).sqrt(),
+        0.0,
+    )  # (N, K, T)
+    return (distance * per_step.unsqueeze(1)).sum(-1)

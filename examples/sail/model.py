@@ -13,9 +13,10 @@ Pipeline, all in the target's agent frame (origin at its current position, headi
 4. `longtail_contrast.AttributeHeads` → $F_{fused}$ (or $F_{fused} = F_{context}$).
 5. GRU decoder: $h_0 = F_{fused, k}$, inputs the learnable step queries $z_t$,
    $h_t = \mathrm{GRU}(h_{t-1}, z_t)$; $\phi_{MLP}(h_t, h_0)$ → Laplace location and scale per
-   step, and an MLP of $(h_T, h_0)$ → the mode logit $\pi^k$: the paper's
-   $(c^k_t, s^k_t), \pi^k = \phi_{MLP}(h_t, h_0)$ with $\pi$ read once, from the last step,
-   whose state summarises the whole mode.
+   step, the paper's $(c^k_t, s^k_t) = \phi_{MLP}(h_t, h_0)$.
+6. `scorer.ModeScorer` → the mode logit $\pi^k$ from the mode's whole track (history and
+   $c^k$), $F_{target}$ and $F_{fused,k}$, all detached. The paper reads $\pi^k$ from
+   $(h_t, h_0)$ too; that head does not learn which mode is right (see `scorer`).
 
 Only the observed part of the neighbour tracks (the first ``history_steps`` steps) is ever an
 input; a longer ``neighbours`` tensor (e.g. ETH/UCY's whole 20-step window) is cut to it.
@@ -31,6 +32,8 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from longtail_contrast import AttributeHeads
+
+from .scorer import ModeInputs, ModeScorer
 
 __all__ = [
     "AgentEncoder",
@@ -319,7 +322,7 @@ class SAILPredictor(nn.Module):
         nn.init.trunc_normal_(self.step_queries, std=0.02)
         self.decoder = nn.GRU(d, d, batch_first=True)
         self.output_head = _mlp(2 * d, 2 * d, 4)  # phi_MLP(h_t, h_0) -> (dc, s)
-        self.mode_head = _mlp(2 * d, d, 1)  # pi from (h_T, h_0)
+        self.mode_scorer = ModeScorer(d, config.history_steps, config.future_steps)  # pi
 
     def forward(
         self,
@@ -345,6 +348,33 @@ class SAILPredictor(nn.Module):
         lanes : LaneGraph, optional
             The lane graph; ``None`` (ETH/UCY) contributes no tokens.
         """
+        loc, scale, fused, values, inputs = self._decode(
+            history, history_valid, neighbours, neighbours_valid, lanes
+        )
+        return SAILOutput(loc, scale, self.mode_scorer(inputs), fused.mean(dim=1), values)
+
+    @torch.no_grad()
+    def mode_inputs(
+        self,
+        history: Tensor,
+        history_valid: Tensor | None,
+        neighbours: Tensor,
+        neighbours_valid: Tensor | None,
+        lanes: LaneGraph | None = None,
+    ) -> ModeInputs:
+        """What `mode_scorer` reads for these inputs (arguments as in `forward`), without
+        gradients: ``mode_scorer(model.mode_inputs(...))`` equals ``model(...).logits``."""
+        return self._decode(history, history_valid, neighbours, neighbours_valid, lanes)[-1]
+
+    def _decode(
+        self,
+        history: Tensor,
+        history_valid: Tensor | None,
+        neighbours: Tensor,
+        neighbours_valid: Tensor | None,
+        lanes: LaneGraph | None,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor | None, ModeInputs]:
+        """``loc``, ``scale``, $F_{fused}$, the attribute values and the scorer's inputs."""
         cfg = self.config
         history, history_valid, neighbours, neighbours_valid = self._check(
             history, history_valid, neighbours, neighbours_valid
@@ -388,8 +418,9 @@ class SAILPredictor(nn.Module):
         params = self.output_head(torch.cat([h, h0.unsqueeze(1).expand(-1, t, -1)], dim=-1))
         loc = params[..., :2].cumsum(dim=1).view(n, k, t, 2)
         scale = (F.softplus(params[..., 2:]) + _SCALE_FLOOR).view(n, k, t, 2)
-        logits = self.mode_head(torch.cat([h[:, -1], h0], dim=-1)).view(n, k)
-        return SAILOutput(loc, scale, logits, fused.mean(dim=1), values)
+        observed = history * history_valid.unsqueeze(-1).to(history.dtype)
+        inputs = ModeInputs(target.detach(), fused.detach(), observed, loc.detach())
+        return loc, scale, fused, values, inputs
 
     @torch.no_grad()
     def predict(

@@ -17,7 +17,9 @@ Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0
 The ablations of the paper's Table 8 are flags: ``--no-agta`` (A: the augmenter's policy stays
 uniform, i.e. one random strategy per sample), ``--no-adp`` (B: no L_attr), ``--no-amcl`` (C),
 ``--no-efc`` (D: pseudo-labels clustered once after the warm-up, then fixed), ``--no-fdcl``
-(E). A checkpoint with everything needed to resume is written atomically after each epoch;
+(E). After the last epoch the mode scorer is fitted again on the final predictor's modes
+(``mode_refit_epochs`` passes of L_cls alone; its inputs are detached, so nothing else
+changes). A checkpoint with everything needed to resume is written atomically after each epoch;
 ``--resume`` continues from it. ``python -m examples.sail.evaluate --run OUT`` writes the report.
 """
 
@@ -33,6 +35,7 @@ from typing import Any
 
 import torch
 from torch import Tensor
+from torch.nn import functional as F
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
@@ -49,8 +52,9 @@ from longtail_contrast.attributes import AttributeNormalizer
 
 from .baselines import load_fde
 from .data import AgentSamples, LongTailAttributes, long_tail_attributes
-from .losses import task_loss
+from .losses import best_mode, task_loss
 from .model import SAILConfig, SAILPredictor
+from .scorer import ModeInputs
 
 CHECKPOINT = "checkpoint.pt"
 SOURCES = ("nuscenes", "eth_ucy")
@@ -66,6 +70,10 @@ class TrainConfig:
     scale the augmenter to the agents: the vehicle defaults, and 0.2 / 0.3 for pedestrians.
     ``workers`` does not change the results. ``samples_per_epoch`` caps an epoch to a fresh
     random subset of that many samples (``None``: all of them), to fit a CPU budget.
+    ``mode_refit_epochs`` passes of L_cls alone fit the mode scorer on the final predictor's
+    modes after the last epoch (0: the scorer keeps what joint training gave it). They cost a
+    forward pass over the training samples, whose scorer inputs are held in memory
+    (``N × (D + K D + 2 T_h + 2 K T_f)`` floats), and steps of the small scorer only.
     """
 
     epochs: int = 120
@@ -88,6 +96,7 @@ class TrainConfig:
     fdcl: bool = True
     workers: int = 0
     samples_per_epoch: int | None = None
+    mode_refit_epochs: int = 16
     model: SAILConfig = field(default_factory=SAILConfig)
 
     @classmethod
@@ -220,8 +229,52 @@ class Trainer:
         self.epoch += 1
         self.efc.step(self.epoch)
         means = {name: value / len(batches) for name, value in totals.items()}
+        if self.epoch == config.epochs and config.mode_refit_epochs > 0:
+            means["cls_refit"] = self.refit_mode_scorer()
         self.log.append({"epoch": float(self.epoch), **means})
         return means
+
+    def refit_mode_scorer(self) -> float:
+        """Fit `ModeScorer` on the current predictor's modes with L_cls alone, for
+        ``config.mode_refit_epochs`` passes; returns the last pass's mean L_cls.
+
+        Joint training fits the scorer to modes that keep moving; this fits it to the modes
+        that evaluation reads. Only the scorer's parameters change.
+        """
+        config, model = self.config, self.model
+        model.eval()
+        inputs, best = self._mode_targets()
+        scorer = model.mode_scorer
+        optimizer = torch.optim.Adam(scorer.parameters(), lr=config.lr)
+        model.train()
+        last = float("nan")
+        for _ in tqdm(range(config.mode_refit_epochs), desc="refit mode scorer", leave=False):
+            order = torch.randperm(len(best), generator=self.generator)
+            total = 0.0
+            for indices in order.split(config.batch_size):
+                loss = F.cross_entropy(scorer(inputs.select(indices)), best[indices])
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step()
+                total += float(loss.detach()) * len(indices)
+            last = total / max(len(best), 1)
+        return last
+
+    def _mode_targets(self) -> tuple[ModeInputs, Tensor]:
+        """The scorer's inputs and the best mode of every training sample with a valid
+        future step."""
+        parts, best = [], []
+        samples = self.train.samples
+        for indices in torch.arange(len(self.train)).split(256):
+            batch = samples.select(indices)
+            neighbours, neighbours_valid = batch.observed_neighbours
+            inputs = self.model.mode_inputs(
+                batch.history, batch.history_valid, neighbours, neighbours_valid, batch.lanes
+            )
+            keep = batch.future_valid.any(dim=1)
+            parts.append(inputs.select(keep))
+            best.append(best_mode(inputs.loc, batch.future, batch.future_valid)[keep])
+        return ModeInputs(*(torch.cat(part) for part in zip(*parts, strict=True))), torch.cat(best)
 
     def _losses(
         self, indices: Tensor, batch: AgentSamples, attributes: Tensor
@@ -369,6 +422,12 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     group.add_argument("--dim", type=int, default=32)
     group.add_argument("--seed", type=int, default=0)
     group.add_argument("--workers", type=int, default=0, help="DataLoader workers (spawn)")
+    group.add_argument(
+        "--mode-refit-epochs",
+        type=int,
+        default=TrainConfig.mode_refit_epochs,
+        help="passes of L_cls alone that fit the mode scorer after the last epoch (0: none)",
+    )
     group.add_argument("--out", type=Path, default=Path("runs/sail"))
     group.add_argument(
         "--name", default=None, help="the run's name in reports (default: SAIL w/o <parts off>)"
@@ -391,6 +450,7 @@ def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainCo
         warmup_epochs=args.warmup_epochs,
         recluster_every=args.recluster_every,
         workers=args.workers,
+        mode_refit_epochs=args.mode_refit_epochs,
         model=model_config(args, samples),
         **{part: getattr(args, part) for part in PARTS},
     )
