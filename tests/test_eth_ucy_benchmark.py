@@ -95,7 +95,9 @@ def test_constant_velocity_on_truncated_windows_scores_the_steps_they_have(tmp_p
 
 
 def fake_cache(out: Path, budget: bench.Budget) -> None:
-    """Two scenes of 100 test samples, variants 0 and F, two seeds; errors easy to check."""
+    """Two scenes of 100 test samples, variants 0 and F, two seeds; errors easy to check.
+    F has most-probable-mode errors (twice its best of 20); 0 is cached as before they were
+    measured."""
     for scene in ("eth", "hotel"):
         rank = torch.arange(100, dtype=torch.float64)
         (out / scene).mkdir(parents=True)
@@ -105,10 +107,10 @@ def fake_cache(out: Path, budget: bench.Budget) -> None:
             for variant, scale in (("0", 1.0), ("F", 0.5)):
                 fde = torch.full((100,), scale + seed)
                 fde[-1] = 10.0 * scale  # the hardest sample by either ranking
-                bench._save(
-                    {"ade": fde / 2, "fde": fde, "budget": asdict(budget)},
-                    out / scene / f"{variant}-s{seed}.pt",
-                )
+                result = {"ade": fde / 2, "fde": fde, "budget": asdict(budget)}
+                if variant == "F":
+                    result |= {"ade1": fde, "fde1": 2 * fde}
+                bench._save(result, out / scene / f"{variant}-s{seed}.pt")
 
 
 def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
@@ -120,7 +122,13 @@ def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     bench.write_csv(rows, tmp_path / "report" / "eth_ucy.csv")
     with open(tmp_path / "report" / "eth_ucy.csv") as file:
         read = list(csv.DictReader(file))
-    assert list(read[0]) == ["scene", "variant", "seed", "ranking", "subset", "minADE", "minFDE"]
+    assert list(read[0]) == [
+        "scene", "variant", "seed", "ranking", "subset", "minADE", "minFDE", "minADE_1",
+        "minFDE_1",
+    ]  # fmt: skip
+    top1 = {(r["variant"], r["minFDE_1"]) for r in read if r["subset"] == "All"}
+    assert ("F", "1.0900") in top1 and ("0", "") in top1 and ("cv20", "") in top1
+    assert ("cv1", "49.5000") in top1  # one mode: its best is its most probable
     top = {
         (r["scene"], r["variant"], r["seed"], r["ranking"]): float(r["minFDE"])
         for r in read
@@ -163,7 +171,18 @@ def test_the_protocol_table_puts_both_window_rules_side_by_side(tmp_path: Path) 
     for name, part in (("overall", "| F | 0.52±0.35"), ("gains", "| F | 2 |"), ("protocol", table)):
         start = report.index(f"<!-- --8<-- [start:{name}] -->")
         assert start < report.index(part) < report.index(f"<!-- --8<-- [end:{name}] -->")
-    assert report.count("[start:") == report.count("[end:") == 4
+    assert report.count("[start:") == report.count("[end:") == 5
+
+
+def test_the_top1_table_shows_the_runs_that_have_most_probable_errors(tmp_path: Path) -> None:
+    fake_cache(tmp_path, bench.Budget())
+    rows = bench.collect(tmp_path, ["eth", "hotel"])
+    table = bench.top1_table(rows, ["eth", "hotel"])
+    # F's minFDE_1 is twice its best of 20 (1.09 and 3.07 for seeds 0, 1)
+    row = "| F | 1.04±0.70/2.08±1.40 | 1.04±0.70/2.08±1.40 | 1.04±0.70/2.08±1.40 |"
+    assert row + " 0.52±0.35/1.04±0.70 |" in table
+    assert "| cv1 | 0.99/49.50 |" in table
+    assert "| 0 |" not in table and "| cv20 |" not in table
 
 
 def test_the_tail_plot_is_written(tmp_path: Path) -> None:

@@ -4,7 +4,9 @@
 
 For each of the five scenes, every variant trains on the scene's ``train`` split, keeps the
 epoch with the lowest best-of-20 minFDE on (a fixed subset of) ``val`` and is evaluated on
-``test``: 8 observed → 12 predicted steps at 0.4 s, best-of-20 minADE/minFDE per sample.
+``test``: 8 observed → 12 predicted steps at 0.4 s, best-of-20 minADE/minFDE per sample and
+minADE_1/minFDE_1 of the most probable mode (after the mode scorer is refitted on the kept
+epoch's modes).
 
 Variants (the paper's Table 8 letters): ``F`` full SAIL; ``A`` without AGTA (the augmenter's
 policy stays uniform: one random strategy per sample); ``B`` without attribute supervision;
@@ -63,6 +65,8 @@ PARTS_OFF = {
     "E": {"fdcl": False},
     "H": EVERY_PART_OFF,  # with the attribute heads, unlike "0" (see variant_config)
 }
+COLUMNS = {"ade": "minADE", "fde": "minFDE", "ade1": "minADE_1", "fde1": "minFDE_1"}
+TOP1 = ("minADE_1", "minFDE_1")
 SUBSETS = ("Top 1%", "Top 2%", "Top 3%", "Top 4%", "Top 5%", "Rest", "All")
 CV_ANGLE_STD = math.radians(25.0)
 MODES = 20
@@ -78,6 +82,7 @@ class Budget:
     recluster_every: int = 2
     val_samples: int = 2000
     max_neighbours: int = 16
+    mode_refit_epochs: int = TrainConfig.mode_refit_epochs
 
 
 def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
@@ -94,6 +99,7 @@ def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
         warmup_epochs=budget.warmup_epochs,
         recluster_every=budget.recluster_every,
         samples_per_epoch=budget.samples_per_epoch,
+        mode_refit_epochs=0,  # train_variant refits the scorer on the epoch it keeps
         max_simplify=0.2,  # pedestrian scale, see the augmentation docs
         max_shift=0.3,
         model=model,
@@ -101,11 +107,17 @@ def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
     return replace(config, **PARTS_OFF[variant])
 
 
-def best_of_k(model: torch.nn.Module, data: Prepared) -> tuple[Tensor, Tensor]:
-    """``(N,)`` minADE and minFDE over all modes, per sample."""
-    positions, _ = predict(model, data)
+def errors(model: torch.nn.Module, data: Prepared) -> dict[str, Tensor]:
+    """``(N,)`` per-sample errors: ``ade``/``fde`` over all modes (best of 20) and
+    ``ade1``/``fde1`` of the most probable mode."""
+    positions, probs = predict(model, data)
     future, valid = data.samples.future, data.samples.future_valid
-    return min_ade(positions, future, valid), min_fde(positions, future, valid)
+    return {
+        "ade": min_ade(positions, future, valid),
+        "fde": min_fde(positions, future, valid),
+        "ade1": min_ade(positions, future, valid, probs, k=1),
+        "fde1": min_fde(positions, future, valid, probs, k=1),
+    }
 
 
 def sampled_constant_velocity(history: Tensor, samples: int, seed: int) -> Tensor:
@@ -175,21 +187,21 @@ def truncated_protocol_constant_velocity(
 def train_variant(
     variant: str, seed: int, train: Prepared, val: Prepared, test: Prepared, budget: Budget
 ) -> dict[str, object]:
-    """Train, keep the epoch with the lowest validation minFDE, evaluate it on ``test``."""
+    """Train, keep the epoch with the lowest validation minFDE (best of 20, which the mode
+    probabilities do not change), refit its mode scorer, evaluate it on ``test``."""
     start = time.perf_counter()
     trainer = Trainer(variant_config(variant, seed, budget), train)
     best_fde, best_state, best_epoch = math.inf, None, 0
     for _ in range(budget.epochs):
         trainer.train_epoch()
-        val_fde = float(best_of_k(trainer.model, val)[1].mean())
+        val_fde = float(errors(trainer.model, val)["fde"].mean())
         if val_fde < best_fde:
             best_fde, best_epoch = val_fde, trainer.epoch
             best_state = copy.deepcopy(trainer.model.state_dict())
     trainer.model.load_state_dict(best_state)
-    ade, fde = best_of_k(trainer.model, test)
+    trainer.refit_mode_scorer(budget.mode_refit_epochs)
     return {
-        "ade": ade,
-        "fde": fde,
+        **errors(trainer.model, test),
         "val_fde": best_fde,
         "epoch": best_epoch,
         "seconds": time.perf_counter() - start,
@@ -253,54 +265,55 @@ def _cached(path: Path, budget: Budget) -> bool:
 
 
 def collect(out: Path, scenes: list[str]) -> list[dict[str, object]]:
-    """The CSV rows of every cached run: scene, variant, seed, ranking, subset, minADE, minFDE."""
+    """The CSV rows of every cached run: scene, variant, seed, ranking, subset, minADE, minFDE
+    (best of 20) and minADE_1, minFDE_1 (the most probable mode; None for ``cv20``, whose
+    samples have no probabilities, and for runs cached before they were measured)."""
     rows: list[dict[str, object]] = []
     for scene in scenes:
         folder = out / scene
         if not (folder / "baselines.pt").exists():
             continue
         baselines = torch.load(folder / "baselines.pt", weights_only=False)
-        runs: dict[tuple[str, int], tuple[Tensor, Tensor]] = {}
+        runs: dict[tuple[str, int], dict[str, Tensor]] = {}
         for path in sorted(folder.glob("*-s*.pt")):
             variant, seed = path.stem.rsplit("-s", 1)
             result = torch.load(path, weights_only=False)
-            runs[(variant, int(seed))] = (result["ade"], result["fde"])
+            runs[(variant, int(seed))] = {key: result[key] for key in COLUMNS if key in result}
         seeds = sorted({seed for _, seed in runs} | {0})
         for seed in seeds:
             rankings = {"cv": baselines["cv1"][1]}
             if ("0", seed) in runs:
-                rankings["plain"] = runs[("0", seed)][1]
+                rankings["plain"] = runs[("0", seed)]["fde"]
             entries = {v: runs[(v, seed)] for v in TRAINED if (v, seed) in runs}
             if seed == seeds[0]:
-                entries |= {name: baselines[name] for name in BASELINES}
+                cv1_ade, cv1_fde = baselines["cv1"]
+                entries["cv1"] = {"ade": cv1_ade, "fde": cv1_fde, "ade1": cv1_ade, "fde1": cv1_fde}
+                entries["cv20"] = dict(zip(("ade", "fde"), baselines["cv20"], strict=True))
             for ranking, rank_by in rankings.items():
-                for variant, (ade, fde) in entries.items():
-                    table = long_tail_table({"minADE": ade, "minFDE": fde}, rank_by)
+                for variant, errors in entries.items():
+                    columns = {COLUMNS[key]: value for key, value in errors.items()}
+                    table = long_tail_table(columns, rank_by)
                     for subset in SUBSETS:
-                        rows.append(
-                            {
-                                "scene": scene,
-                                "variant": variant,
-                                "seed": seed if variant not in BASELINES else 0,
-                                "ranking": ranking,
-                                "subset": subset,
-                                "minADE": table[subset]["minADE"],
-                                "minFDE": table[subset]["minFDE"],
-                            }
-                        )
+                        row = {
+                            "scene": scene,
+                            "variant": variant,
+                            "seed": seed if variant not in BASELINES else 0,
+                            "ranking": ranking,
+                            "subset": subset,
+                        }
+                        rows.append(row | {c: table[subset].get(c) for c in COLUMNS.values()})
     return rows
 
 
 def write_csv(rows: list[dict[str, object]], path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    columns = ["scene", "variant", "seed", "ranking", "subset", "minADE", "minFDE"]
+    columns = ["scene", "variant", "seed", "ranking", "subset", *COLUMNS.values()]
     with open(path, "w", newline="") as file:
         writer = csv.DictWriter(file, fieldnames=columns, lineterminator="\n")
         writer.writeheader()
         for row in rows:
-            writer.writerow(
-                {**row, "minADE": f"{row['minADE']:.4f}", "minFDE": f"{row['minFDE']:.4f}"}
-            )
+            numbers = {c: "" if row[c] is None else f"{row[c]:.4f}" for c in COLUMNS.values()}
+            writer.writerow(row | numbers)
 
 
 def _cell(values: list[tuple[float, float]]) -> str:
@@ -327,17 +340,21 @@ def seed_means(
     variant: str,
     ranking: str,
     subset: str,
+    metrics: tuple[str, str] = ("minADE", "minFDE"),
 ) -> dict[int, tuple[float, float]]:
-    """The (minADE, minFDE) of a table cell per seed; for ``scene="AVG"`` the mean over
-    ``scenes``, only for the seeds that have every one of them."""
+    """The (ADE, FDE) ``metrics`` of a table cell per seed; for ``scene="AVG"`` the mean over
+    ``scenes``, only for the seeds that have every one of them. Rows without the metrics
+    (None) are skipped."""
     per_seed: dict[int, list[tuple[float, float]]] = {}
     wanted = (variant, ranking, subset)
+    ade, fde = metrics
     for row in rows:
-        if (row["variant"], row["ranking"], row["subset"]) == wanted and scene in (
-            "AVG",
-            row["scene"],
+        if (
+            (row["variant"], row["ranking"], row["subset"]) == wanted
+            and scene in ("AVG", row["scene"])
+            and row.get(ade) is not None
         ):
-            per_seed.setdefault(row["seed"], []).append((row["minADE"], row["minFDE"]))
+            per_seed.setdefault(row["seed"], []).append((row[ade], row[fde]))
     return {
         seed: (statistics.mean(a for a, _ in v), statistics.mean(f for _, f in v))
         for seed, v in sorted(per_seed.items())
@@ -398,10 +415,11 @@ def report_markdown(
     truncated: dict[str, dict[str, tuple[float, float]]],
 ) -> str:
     """``eth_ucy_tables.md``: the sections ``overall`` and ``tails`` (`markdown_tables`),
-    ``gains`` (`gain_table`) and ``protocol`` (`protocol_table`)."""
+    ``top1`` (`top1_table`), ``gains`` (`gain_table`) and ``protocol`` (`protocol_table`)."""
     return "\n".join(
         [
             markdown_tables(rows, scenes),
+            section("top1", top1_table(rows, scenes)),
             section("gains", gain_table(rows, scenes)),
             section("protocol", protocol_table(rows, truncated)),
         ]
@@ -445,6 +463,30 @@ def markdown_tables(rows: list[dict[str, object]], scenes: list[str]) -> str:
         blocks.append("\n".join(lines) + "\n")
     tails = "\n".join(blocks)
     return section("overall", overall) + "\n" + section("tails", tails)
+
+
+def top1_table(rows: list[dict[str, object]], scenes: list[str]) -> str:
+    """minADE_1/minFDE_1 (the most probable mode) per scene and AVG, next to best of 20 on
+    AVG, all samples, for every run that has them."""
+    present = scenes_present(rows, scenes)
+    lines = [
+        "The most probable mode: minADE_1/minFDE_1 (m) on each scene's test split, all "
+        "samples, next to best of 20 on AVG; mean ± std over seeds where there are several.",
+        "",
+        "| Variant | " + " | ".join([*present, "AVG", "AVG best of 20"]) + " |",
+        "| --- | " + " | ".join("---" for _ in [*present, "AVG", "AVG best of 20"]) + " |",
+    ]
+    for variant in (*BASELINES, *TRAINED):
+        top1 = [
+            list(seed_means(rows, present, s, variant, "cv", "All", TOP1).values())
+            for s in [*present, "AVG"]
+        ]
+        if not any(top1):
+            continue
+        best = list(seed_means(rows, present, "AVG", variant, "cv", "All").values())
+        cells = [_cell(c) if c else "-" for c in [*top1, best]]
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def protocol_table(

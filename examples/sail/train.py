@@ -234,21 +234,25 @@ class Trainer:
         self.log.append({"epoch": float(self.epoch), **means})
         return means
 
-    def refit_mode_scorer(self) -> float:
-        """Fit `ModeScorer` on the current predictor's modes with L_cls alone, for
-        ``config.mode_refit_epochs`` passes; returns the last pass's mean L_cls.
+    def refit_mode_scorer(self, epochs: int | None = None) -> float:
+        """Fit `ModeScorer` on the current predictor's modes with L_cls alone, for ``epochs``
+        passes (``None``: ``config.mode_refit_epochs``); returns the last pass's mean L_cls
+        (NaN after no pass).
 
         Joint training fits the scorer to modes that keep moving; this fits it to the modes
         that evaluation reads. Only the scorer's parameters change.
         """
         config, model = self.config, self.model
+        epochs = config.mode_refit_epochs if epochs is None else epochs
+        if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
+            raise ValueError(f"epochs must be an integer >= 0, got {epochs!r}")
         model.eval()
         inputs, best = self._mode_targets()
         scorer = model.mode_scorer
         optimizer = torch.optim.Adam(scorer.parameters(), lr=config.lr)
         model.train()
         last = float("nan")
-        for _ in tqdm(range(config.mode_refit_epochs), desc="refit mode scorer", leave=False):
+        for _ in tqdm(range(epochs), desc="refit mode scorer", leave=False):
             order = torch.randperm(len(best), generator=self.generator)
             total = 0.0
             for indices in order.split(config.batch_size):
