@@ -140,3 +140,19 @@ def test_the_last_epoch_refits_the_mode_scorer_and_logs_it() -> None:
     assert "cls_refit" not in trainer.train_epoch()
     assert "cls_refit" in trainer.train_epoch()
     assert "cls_refit" in trainer.log[-1]
+
+
+def test_a_refit_without_a_valid_future_changes_nothing() -> None:
+    samples = fork(64, seed=0)
+    samples = AgentSamples(
+        **{**vars(samples), "future_valid": torch.zeros(64, FUTURE, dtype=torch.bool)}
+    )
+    config = TrainConfig(epochs=1, model=SAILConfig(num_modes=3), **{p: False for p in PARTS})
+    trainer = Trainer(config, prepare(samples))
+    trainer.model.eval()
+    before = {name: p.detach().clone() for name, p in trainer.model.named_parameters()}
+    assert math.isnan(trainer.refit_mode_scorer(3))
+    assert not trainer.model.training
+    assert all(torch.equal(p, before[n]) for n, p in trainer.model.named_parameters())
+    with pytest.raises(ValueError, match="epochs must be an integer >= 0, got -1"):
+        trainer.refit_mode_scorer(-1)

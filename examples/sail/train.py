@@ -237,22 +237,24 @@ class Trainer:
     def refit_mode_scorer(self, epochs: int | None = None) -> float:
         """Fit `ModeScorer` on the current predictor's modes with L_cls alone, for ``epochs``
         passes (``None``: ``config.mode_refit_epochs``); returns the last pass's mean L_cls
-        (NaN after no pass).
+        (NaN after no pass, or without a training sample that has a valid future step).
 
         Joint training fits the scorer to modes that keep moving; this fits it to the modes
-        that evaluation reads. Only the scorer's parameters change.
+        that evaluation reads. Only the scorer's parameters change; the model keeps its
+        train/eval mode.
         """
         config, model = self.config, self.model
         epochs = config.mode_refit_epochs if epochs is None else epochs
         if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 0:
             raise ValueError(f"epochs must be an integer >= 0, got {epochs!r}")
+        training = model.training
         model.eval()
         inputs, best = self._mode_targets()
+        model.train(training)
         scorer = model.mode_scorer
         optimizer = torch.optim.Adam(scorer.parameters(), lr=config.lr)
-        model.train()
         last = float("nan")
-        for _ in tqdm(range(epochs), desc="refit mode scorer", leave=False):
+        for _ in tqdm(range(epochs if len(best) else 0), desc="refit mode scorer", leave=False):
             order = torch.randperm(len(best), generator=self.generator)
             total = 0.0
             for indices in order.split(config.batch_size):
@@ -261,7 +263,7 @@ class Trainer:
                 loss.backward()
                 optimizer.step()
                 total += float(loss.detach()) * len(indices)
-            last = total / max(len(best), 1)
+            last = total / len(best)
         return last
 
     def _mode_targets(self) -> tuple[ModeInputs, Tensor]:
