@@ -156,3 +156,20 @@ def test_a_refit_without_a_valid_future_changes_nothing() -> None:
     assert all(torch.equal(p, before[n]) for n, p in trainer.model.named_parameters())
     with pytest.raises(ValueError, match="epochs must be an integer >= 0, got -1"):
         trainer.refit_mode_scorer(-1)
+
+
+def test_best_mode_is_the_lowest_ade_over_the_valid_steps() -> None:
+    generator = torch.Generator().manual_seed(3)
+    loc = torch.randn(6, 5, FUTURE, 2, generator=generator, dtype=torch.float64)
+    future = torch.randn(6, FUTURE, 2, generator=generator, dtype=torch.float64)
+    valid = torch.rand(6, FUTURE, generator=generator) > 0.3
+    valid[0] = False  # no valid step: mode 0
+    expected = []
+    for i in range(6):
+        steps = [t for t in range(FUTURE) if valid[i, t]]
+        ades = [
+            sum(float((loc[i, k, t] - future[i, t]).norm()) for t in steps) / max(len(steps), 1)
+            for k in range(5)
+        ]
+        expected.append(min(range(5), key=ades.__getitem__) if steps else 0)
+    assert best_mode(loc, future, valid).tolist() == expected
