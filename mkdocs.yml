@@ -41,6 +41,7 @@ plugins:
 exclude_docs: |
   results/eth_ucy_tables.md
   results/long_budget/eth_ucy_tables.md
+  results/mode_scorer/eth_ucy_tables.md
 
 nav:
   - Home: index.md

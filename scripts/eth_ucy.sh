@@ -23,3 +23,6 @@ benchmark --out runs/eth_ucy --report-only --report docs/results
 # three times the epochs for the headline pair
 benchmark --out runs/eth_ucy_long --epochs 24 --variants 0 F --seeds 0 \
     --report docs/results/long_budget
+
+# the most probable mode (minADE_1/minFDE_1) with the mode scorer, for the headline pair
+benchmark --out runs/eth_ucy_modes --variants 0 F --seeds 0 --report docs/results/mode_scorer
