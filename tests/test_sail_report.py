@@ -220,6 +220,32 @@ def test_overall_by_hand_k1_keeps_the_most_probable_mode_and_mr_criteria_differ(
     )
 
 
+def test_mode_ranking_by_hand() -> None:
+    # sample 0: mode 1 is exact and the most probable; sample 1: mode 0 is exact, mode 2 the
+    # most probable; sample 2 has no valid step and is left out
+    future = torch.zeros(3, 2, 2)
+    positions = torch.ones(3, 3, 2, 2)
+    positions[0, 1] = 0.0
+    positions[1, 0] = 0.0
+    probs = torch.tensor([[0.2, 0.5, 0.3], [0.1, 0.2, 0.7], [1 / 3, 1 / 3, 1 / 3]])
+    valid = torch.ones(3, 2, dtype=torch.bool)
+    valid[2] = False
+    run = RunPredictions(
+        name="hand", positions=positions, probs=probs, future=future, future_valid=valid,
+        history=torch.zeros(3, 2, 2), history_valid=torch.ones(3, 2, dtype=torch.bool),
+        neighbours=torch.zeros(3, 0, 2, 2), neighbours_valid=torch.zeros(3, 0, 2, dtype=torch.bool),
+        error_rank=torch.tensor([1.0, 2.0, 3.0]), collision_risk=torch.zeros(3),
+        categories=torch.zeros(3, dtype=torch.int64), dt=0.5, tokens=("a", "b", "c"),
+    )  # fmt: skip
+    tables = compute_tables([run])
+    assert tables["mode_ranking"]["hand"] == pytest.approx(
+        {"cross_entropy": -(math.log(0.5) + math.log(0.1)) / 2, "best_first": 0.5, "count": 2.0}
+    )
+    one_mode = RunPredictions(**{**vars(run), "name": "one", "positions": positions[:, :1],
+                                 "probs": torch.ones(3, 1)})  # fmt: skip
+    assert "one" not in compute_tables([one_mode])["mode_ranking"]
+
+
 def test_overall_matches_the_oracle(runs: list[RunPredictions], tables: dict) -> None:
     for run in runs:
         row = tables["overall"][run.name]
@@ -414,7 +440,8 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 
 def test_csvs_parse_back_to_the_tables(report: Path, tables: dict) -> None:
     folder = report.parent / "tables"
-    names = {"overall", "by_error", "by_risk", "by_category", "worst_case", "error_curve"}
+    names = {"overall", "mode_ranking", "by_error", "by_risk", "by_category", "worst_case"}
+    names.add("error_curve")
     assert {path.stem for path in folder.glob("*.csv")} == names
     for path in folder.glob("*.csv"):
         assert "nan" not in path.read_text().lower()

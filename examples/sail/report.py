@@ -49,6 +49,8 @@ from longtail_contrast.metrics import (
     worst_case_table,
 )
 
+from .losses import best_mode
+
 __all__ = ["RunPredictions", "compute_tables", "horizon_steps", "main", "write_report"]
 
 PREDICTIONS = "predictions.pt"
@@ -342,6 +344,8 @@ def compute_tables(
         * ``"horizons"``: label (``"1 s"``, ``"4.8 s"``) → step count, from `horizon_steps`;
         * ``"overall"`` (Table 6): name → ``{"minADE_k", "minFDE_k", "MR_k_final",
           "MR_k_any", "count"}`` for k in 1, 5, 10 capped at K;
+        * ``"mode_ranking"``: name → ``{"cross_entropy", "best_first", "count"}`` for the runs
+          with K > 1 (`_mode_ranking`);
         * ``"by_error"`` (Table 2): name → table over Top 1–5 % / Rest / All by ``error_rank``
           (all K modes, over the first ``error_steps`` steps);
         * ``"error_steps"``, ``"error_horizon"``: that horizon as steps and its label;
@@ -402,6 +406,9 @@ def compute_tables(
         "num_evaluated": int(evaluated.sum()),
         "horizons": horizons,
         "overall": {run.name: _overall(run, evaluated) for run in runs},
+        "mode_ranking": {
+            run.name: _mode_ranking(run, evaluated) for run in runs if run.num_modes > 1
+        },
         "error_steps": error_steps,
         "error_horizon": f"{round(error_steps * first.dt, 6):g} s",
         "by_error": {
@@ -504,6 +511,20 @@ def _overall(run: RunPredictions, evaluated: Tensor) -> dict[str, float]:
     return _means(metrics, evaluated)
 
 
+def _mode_ranking(run: RunPredictions, evaluated: Tensor) -> dict[str, float]:
+    r"""How the probabilities rank the modes: the mean cross-entropy $-\log \pi^{k^*}$ at the
+    best mode $k^*$ (lowest ADE, as $L_{cls}$ defines it; $\log K$ for uniform
+    probabilities) and the share of samples whose best mode is the most probable (1/K by
+    chance; ties go to the lowest index)."""
+    best = best_mode(run.positions, run.future, run.future_valid)
+    chosen = run.probs.double()[torch.arange(len(best)), best]
+    metrics = {
+        "cross_entropy": -chosen.clamp(min=torch.finfo(torch.float64).tiny).log(),
+        "best_first": (run.probs.argmax(dim=1) == best).double(),
+    }
+    return _means(metrics, evaluated)
+
+
 def _means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
     """Means over ``mask`` and its ``"count"``; an empty mask gives only the count."""
     count = int(mask.sum())
@@ -581,6 +602,7 @@ def _markdown(title: str, tables: Mapping[str, Any], plots: Mapping[str, Path | 
         f"{MISS_THRESHOLD:g} m, at the final step (`final`, the paper's MR) or at any step "
         f"(`any`, nuScenes' MissRateTopK). Lower is better; `-` marks a k beyond a model's K.",
         _overall_markdown(tables["overall"]),
+        *_ranking_markdown(tables["mode_ranking"], tables["modes"]),
         "## By prediction error (Table 2)",
         f"The samples ranked by y_e, the baseline's per-sample minFDE: Top p % are the p % the "
         f"baseline predicts worst, Rest the others. minADE/minFDE of all K modes over the first "
@@ -665,6 +687,32 @@ def _overall_markdown(overall: Mapping[str, Mapping[str, float]]) -> str:
     return "\n".join(lines)
 
 
+def _ranking_markdown(
+    ranking: Mapping[str, Mapping[str, float]], modes: Mapping[str, int]
+) -> list[str]:
+    """The mode-probability table and its explanation; nothing without a run of K > 1."""
+    if not ranking:
+        return []
+    lines = [
+        "| Model | K | cross-entropy at the best mode | log K | best mode most probable | chance |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for name, row in ranking.items():
+        k = modes[name]
+        cells = [
+            f"{row[key]:.3f}" if key in row else "-" for key in ("cross_entropy", "best_first")
+        ]
+        lines.append(
+            f"| {_escape(name)} | {k} | {cells[0]} | {math.log(k):.3f} | {cells[1]} | {1 / k:.3f} |"
+        )
+    return [
+        "How well the probabilities rank the modes: the cross-entropy -log π at the best mode "
+        "(the mode of lowest ADE, the one L_cls trains; log K for uniform probabilities) and "
+        "the share of samples whose best mode is the most probable (1/K by chance).",
+        "\n".join(lines),
+    ]
+
+
 def _sizes(table: Table) -> str:
     """One line with the size of each subset."""
     return "Samples per subset: " + ", ".join(
@@ -711,6 +759,14 @@ def _write_csvs(folder: Path, tables: Mapping[str, Any]) -> None:
         if metric != "count"
     )
     _write_csv(folder / "overall.csv", overall)
+    if tables["mode_ranking"]:
+        _write_csv(
+            folder / "mode_ranking.csv",
+            (
+                {"model": name, "K": modes[name]} | row | {"count": int(row["count"])}
+                for name, row in tables["mode_ranking"].items()
+            ),
+        )
     _write_csv(folder / "by_error.csv", _tidy(tables["by_error"], modes, "subset", ERRORS))
     for table, column in (("by_risk", "subset"), ("by_category", "category")):
         rows = (
