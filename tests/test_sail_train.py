@@ -128,3 +128,19 @@ def test_spawned_dataloader_workers_give_the_same_training(tmp_path: Path) -> No
         in_process.model.state_dict().values(), spawned.model.state_dict().values(), strict=True
     ):
         assert torch.equal(a, b)
+
+
+def test_the_command_line_sets_the_epoch_size_and_the_refit() -> None:
+    from examples.sail.train import build_parser, config_from_args
+
+    parser = build_parser("train")
+    args = parser.parse_args(["--samples-per-epoch", "64", "--mode-refit-epochs", "0"])
+    history = torch.zeros(1, 8, 2)
+    # model_config reads only the shapes of the samples
+    samples = type("Shapes", (), {"history": history, "future": torch.zeros(1, 12, 2)})()
+    config = config_from_args(args, samples)
+    assert config.samples_per_epoch == 64 and config.mode_refit_epochs == 0
+    assert config_from_args(parser.parse_args([]), samples).samples_per_epoch is None
+    for flag, bad in (("--samples-per-epoch", "0"), ("--mode-refit-epochs", "-1")):
+        with pytest.raises(SystemExit):
+            parser.parse_args([flag, bad])

@@ -415,6 +415,21 @@ def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) 
     return trainer
 
 
+def _count(minimum: int) -> Any:
+    """An argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+        return value
+
+    return parse
+
+
 def build_parser(description: str) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=description)
     add_source_arguments(parser)
@@ -429,8 +444,14 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     group.add_argument("--seed", type=int, default=0)
     group.add_argument("--workers", type=int, default=0, help="DataLoader workers (spawn)")
     group.add_argument(
+        "--samples-per-epoch",
+        type=_count(1),
+        default=None,
+        help="a fresh random subset of this many training samples per epoch (default: all)",
+    )
+    group.add_argument(
         "--mode-refit-epochs",
-        type=int,
+        type=_count(0),
         default=TrainConfig.mode_refit_epochs,
         help="passes of L_cls alone that fit the mode scorer after the last epoch (0: none)",
     )
@@ -456,6 +477,7 @@ def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainCo
         warmup_epochs=args.warmup_epochs,
         recluster_every=args.recluster_every,
         workers=args.workers,
+        samples_per_epoch=args.samples_per_epoch,
         mode_refit_epochs=args.mode_refit_epochs,
         model=model_config(args, samples),
         **{part: getattr(args, part) for part in PARTS},
