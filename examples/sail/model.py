@@ -33,6 +33,7 @@ from torch.nn import functional as F
 
 from longtail_contrast import AttributeHeads
 
+from .lanes import LaneGraph, LaneGraphEncoder
 from .scorer import ModeInputs, ModeScorer
 
 __all__ = [
@@ -89,25 +90,6 @@ class SAILConfig:
             raise ValueError(f"lane_features must be >= 2 (x, y first), got {self.lane_features}")
         if not 0.0 <= float(self.dropout) < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
-
-
-class LaneGraph(NamedTuple):
-    """A lane graph per target, in its agent frame.
-
-    Attributes
-    ----------
-    nodes : Tensor
-        ``(N, L, lane_features)`` node features; ``nodes[..., :2]`` is the node's ``(x, y)``.
-    adjacency : Tensor, optional
-        ``(N, L, L)`` bool, True where node ``i`` may attend to node ``j`` (self loops are
-        always added). ``None`` means a dense graph.
-    valid : Tensor, optional
-        ``(N, L)`` bool, True = real node (padding is False). ``None`` means all valid.
-    """
-
-    nodes: Tensor
-    adjacency: Tensor | None = None
-    valid: Tensor | None = None
 
 
 class SAILOutput(NamedTuple):
@@ -189,66 +171,6 @@ class AgentEncoder(nn.Module):
         x = self.transformer(x, src_key_padding_mask=ignore)
         _, hidden = self.gru(x * validf)
         return hidden[-1] * any_valid.unsqueeze(-1).to(x.dtype)
-
-
-class _GATLayer(nn.Module):
-    """One multi-head graph attention layer (Veličković et al.) with a residual and LayerNorm."""
-
-    def __init__(self, dim: int, heads: int, dropout: float) -> None:
-        super().__init__()
-        self.heads, self.head_dim = heads, dim // heads
-        self.proj = nn.Linear(dim, dim, bias=False)
-        self.att_src = nn.Parameter(torch.empty(heads, self.head_dim))
-        self.att_dst = nn.Parameter(torch.empty(heads, self.head_dim))
-        nn.init.xavier_uniform_(self.att_src)
-        nn.init.xavier_uniform_(self.att_dst)
-        self.out = nn.Linear(dim, dim)
-        self.norm = nn.LayerNorm(dim)
-        self.dropout = nn.Dropout(dropout)
-
-    def forward(self, x: Tensor, allowed: Tensor) -> Tensor:
-        """``x (N, L, D)``, ``allowed (N, L, L)`` bool (every row has a True) → ``(N, L, D)``."""
-        n, length, dim = x.shape
-        # (N, H, L, d): heads first, so that the softmax and the aggregation run over the
-        # innermost, contiguous axis
-        h = self.proj(x).view(n, length, self.heads, self.head_dim).transpose(1, 2)
-        dst = (h * self.att_dst.unsqueeze(1)).sum(-1)  # (N, H, L): node i as the receiver
-        src = (h * self.att_src.unsqueeze(1)).sum(-1)  # (N, H, L): node j as the sender
-        scores = F.leaky_relu(dst.unsqueeze(-1) + src.unsqueeze(-2), 0.2)  # (N, H, L_i, L_j)
-        scores = scores.masked_fill(~allowed.unsqueeze(1), float("-inf"))
-        weights = self.dropout(torch.softmax(scores, dim=-1))
-        messages = (weights @ h).transpose(1, 2).reshape(n, length, dim)
-        return self.norm(x + self.out(F.elu(messages)))
-
-
-class LaneGraphEncoder(nn.Module):
-    """Linear node embedding followed by ``layers`` graph attention layers → ``(N, L, D)``.
-
-    Attention runs over ``adjacency`` (dense when ``None``) restricted to valid nodes, plus
-    self loops; invalid (padding) nodes come out as zeros.
-    """
-
-    def __init__(self, features: int, dim: int, layers: int, heads: int, dropout: float) -> None:
-        super().__init__()
-        self.embed = _mlp(features, dim, dim)
-        self.layers = nn.ModuleList(_GATLayer(dim, heads, dropout) for _ in range(layers))
-
-    def forward(self, lanes: LaneGraph) -> Tensor:
-        nodes = lanes.nodes
-        n, length, _ = nodes.shape
-        valid = (
-            torch.ones(n, length, dtype=torch.bool, device=nodes.device)
-            if lanes.valid is None
-            else lanes.valid
-        )
-        allowed = valid.unsqueeze(1) & valid.unsqueeze(2)
-        if lanes.adjacency is not None:
-            allowed = allowed & lanes.adjacency
-        allowed = allowed | torch.eye(length, dtype=torch.bool, device=nodes.device)
-        x = self.embed(nodes)
-        for layer in self.layers:
-            x = layer(x, allowed)
-        return x * valid.unsqueeze(-1).to(x.dtype)
 
 
 class SceneInteractor(nn.Module):
@@ -348,10 +270,26 @@ class SAILPredictor(nn.Module):
         lanes : LaneGraph, optional
             The lane graph; ``None`` (ETH/UCY) contributes no tokens.
         """
-        loc, scale, fused, values, inputs = self._decode(
+        target, fused, values, observed = self._encode(
             history, history_valid, neighbours, neighbours_valid, lanes
         )
+        loc, scale = self._decode(fused)
+        inputs = ModeInputs(target.detach(), fused.detach(), observed, loc.detach())
         return SAILOutput(loc, scale, self.mode_scorer(inputs), fused.mean(dim=1), values)
+
+    def embed(
+        self,
+        history: Tensor,
+        history_valid: Tensor | None,
+        neighbours: Tensor,
+        neighbours_valid: Tensor | None,
+        lanes: LaneGraph | None = None,
+    ) -> Tensor:
+        """``(N, D)``: `forward`'s ``embedding`` alone (arguments as there), without decoding
+        the modes. The contrastive views need nothing else, and the decoder (``N K``
+        sequences) is a large part of a forward pass."""
+        fused = self._encode(history, history_valid, neighbours, neighbours_valid, lanes)[1]
+        return fused.mean(dim=1)
 
     @torch.no_grad()
     def mode_inputs(
@@ -364,17 +302,21 @@ class SAILPredictor(nn.Module):
     ) -> ModeInputs:
         """What `mode_scorer` reads for these inputs (arguments as in `forward`), without
         gradients: ``mode_scorer(model.mode_inputs(...))`` equals ``model(...).logits``."""
-        return self._decode(history, history_valid, neighbours, neighbours_valid, lanes)[-1]
+        target, fused, _, observed = self._encode(
+            history, history_valid, neighbours, neighbours_valid, lanes
+        )
+        return ModeInputs(target, fused, observed, self._decode(fused)[0])
 
-    def _decode(
+    def _encode(
         self,
         history: Tensor,
         history_valid: Tensor | None,
         neighbours: Tensor,
         neighbours_valid: Tensor | None,
         lanes: LaneGraph | None,
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor | None, ModeInputs]:
-        """``loc``, ``scale``, $F_{fused}$, the attribute values and the scorer's inputs."""
+    ) -> tuple[Tensor, Tensor, Tensor | None, Tensor]:
+        """$F_{target}$ ``(N, D)``, $F_{fused}$ ``(N, K, D)``, the attribute values and the
+        observed history (zero where invalid)."""
         cfg = self.config
         history, history_valid, neighbours, neighbours_valid = self._check(
             history, history_valid, neighbours, neighbours_valid
@@ -411,6 +353,13 @@ class SAILPredictor(nn.Module):
         else:
             fused, values = context, None
 
+        observed = history * history_valid.unsqueeze(-1).to(history.dtype)
+        return target, fused, values, observed
+
+    def _decode(self, fused: Tensor) -> tuple[Tensor, Tensor]:
+        """$F_{fused}$ ``(N, K, D)`` → Laplace ``loc`` and ``scale``, ``(N, K, T_f, 2)`` each."""
+        cfg = self.config
+        n = fused.shape[0]
         k, t, d = cfg.num_modes, cfg.future_steps, cfg.dim
         h0 = fused.reshape(n * k, d)
         z = self.step_queries.unsqueeze(0).expand(n * k, t, d)
@@ -418,9 +367,7 @@ class SAILPredictor(nn.Module):
         params = self.output_head(torch.cat([h, h0.unsqueeze(1).expand(-1, t, -1)], dim=-1))
         loc = params[..., :2].cumsum(dim=1).view(n, k, t, 2)
         scale = (F.softplus(params[..., 2:]) + _SCALE_FLOOR).view(n, k, t, 2)
-        observed = history * history_valid.unsqueeze(-1).to(history.dtype)
-        inputs = ModeInputs(target.detach(), fused.detach(), observed, loc.detach())
-        return loc, scale, fused, values, inputs
+        return loc, scale
 
     @torch.no_grad()
     def predict(

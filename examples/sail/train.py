@@ -298,10 +298,12 @@ class Trainer:
             return terms
         view = self.augmenter(history, history_valid, normalised, generator=self.generator)
         context = (neighbours, neighbours_valid, batch.lanes)
+        # the views need only the embedding: no decoding of their modes
         if config.amcl:
-            key = self.key_model(view.traj, view.valid, *context).embedding
+            with torch.no_grad():
+                key = self.key_model.target.embed(view.traj, view.valid, *context)
             terms["amcl"] = lambda_amcl * self.amcl(output.embedding, key, indices=indices)
-        second = self.model(view.traj, view.valid, *context).embedding
+        second = self.model.embed(view.traj, view.valid, *context)
         if config.fdcl:
             views = torch.stack([output.embedding, second], dim=1)
             terms["fdcl"] = lambda_fdcl * self.fdcl(views, self.efc.labels(indices))
