@@ -237,3 +237,11 @@ def test_bad_input_is_rejected() -> None:
         model(batch["history"], torch.ones(2, 8), batch["neighbours"], None)
     with pytest.raises(ValueError, match="heads"):
         SAILConfig(dim=30, heads=4)
+
+
+def test_embed_is_the_embedding_of_the_forward_pass() -> None:
+    model = _model(6).eval()
+    batch = _batch()
+    lanes = _lanes()
+    embedding = model(**batch, lanes=lanes).embedding
+    torch.testing.assert_close(model.embed(**batch, lanes=lanes), embedding, rtol=0, atol=0)

@@ -173,9 +173,3 @@ def test_best_mode_is_the_lowest_ade_over_the_valid_steps() -> None:
         ]
         expected.append(min(range(5), key=ades.__getitem__) if steps else 0)
     assert best_mode(loc, future, valid).tolist() == expected
-
-
-def test_embed_is_the_embedding_of_the_forward_pass() -> None:
-    model = SAILPredictor(SAILConfig(num_modes=4)).eval()
-    batch = _batch()
-    torch.testing.assert_close(model.embed(**batch), model(**batch).embedding, rtol=0, atol=0)
