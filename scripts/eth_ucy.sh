@@ -24,5 +24,6 @@ benchmark --out runs/eth_ucy --report-only --report docs/results
 benchmark --out runs/eth_ucy_long --epochs 24 --variants 0 F --seeds 0 \
     --report docs/results/long_budget
 
-# the most probable mode (minADE_1/minFDE_1) with the mode scorer, for the headline pair
-benchmark --out runs/eth_ucy_modes --variants 0 F --seeds 0 --report docs/results/mode_scorer
+# the most probable mode (minADE_1/minFDE_1) with the mode scorer, for the headline pair;
+# its per-window results are committed in results/, so this call only rebuilds the tables
+benchmark --out results/eth_ucy_modes --variants 0 F --seeds 0 --report docs/results/mode_scorer

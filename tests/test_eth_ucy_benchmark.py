@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import csv
-from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from _eth_ucy_cache import fake_cache
 
 from examples.sail import eth_ucy_benchmark as bench
 from examples.sail.data import AgentSamples
@@ -92,25 +92,6 @@ def test_constant_velocity_on_truncated_windows_scores_the_steps_they_have(tmp_p
     assert errors["cv1"][0] == pytest.approx(0.75 / 4)
     assert errors["cv1"][1] == pytest.approx(1.0 / 4)
     assert errors["cv20"][1] <= errors["cv1"][1]
-
-
-def fake_cache(out: Path, budget: bench.Budget) -> None:
-    """Two scenes of 100 test samples, variants 0 and F, two seeds; errors easy to check.
-    F has most-probable-mode errors (twice its best of 20); 0 is cached as before they were
-    measured."""
-    for scene in ("eth", "hotel"):
-        rank = torch.arange(100, dtype=torch.float64)
-        (out / scene).mkdir(parents=True)
-        baselines = {"cv1": (rank / 50, rank), "cv20": (rank / 200, rank / 2), "tokens": ()}
-        torch.save(baselines, out / scene / "baselines.pt")
-        for seed in (0, 1):
-            for variant, scale in (("0", 1.0), ("F", 0.5)):
-                fde = torch.full((100,), scale + seed)
-                fde[-1] = 10.0 * scale  # the hardest sample by either ranking
-                result = {"ade": fde / 2, "fde": fde, "budget": asdict(budget)}
-                if variant == "F":
-                    result |= {"ade1": fde, "fde1": 2 * fde}
-                bench._save(result, out / scene / f"{variant}-s{seed}.pt")
 
 
 def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:

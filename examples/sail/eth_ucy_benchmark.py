@@ -50,6 +50,7 @@ from .baselines import constant_velocity
 from .eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource, read_tracks
 from .evaluate import predict
 from .model import SAILConfig
+from .pooled import pooled_changes, pooled_markdown, pooled_rankings
 from .train import Prepared, TrainConfig, Trainer, prepare
 
 TRAINED = ("0", "F", "A", "B", "C", "D", "E", "H")
@@ -570,6 +571,18 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     return path
 
 
+def pooled_report(
+    rows: list[dict[str, object]], out: Path, scenes: list[str], heldout_seed: int | None
+) -> str:
+    """The ``pooled`` section: every long-tail variant against variant 0 on the pooled tails
+    (`pooled.pooled_changes`), over the seeds in ``rows`` but ``heldout_seed``."""
+    present = scenes_present(rows, scenes)
+    seeds = sorted({int(row["seed"]) for row in rows} - {heldout_seed})
+    rankings = pooled_rankings(out, present, heldout_seed)
+    changes = {v: pooled_changes(out, present, v, seeds, rankings) for v in TRAINED[1:]}
+    return pooled_markdown({v: table for v, table in changes.items() if table})
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", type=Path, required=True, help="folder with eth/, hotel/, ...")
@@ -581,6 +594,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--samples-per-epoch", type=int, default=Budget.samples_per_epoch)
     parser.add_argument("--report", type=Path, default=None, help="write the CSV and tables here")
     parser.add_argument("--report-only", action="store_true", help="train nothing")
+    parser.add_argument(
+        "--heldout-seed",
+        type=int,
+        default=None,
+        help="variant 0 of this seed ranks the pooled tails (plain_heldout) and is not compared",
+    )
     args = parser.parse_args(argv)
     budget = Budget(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch)
     if not args.report_only:
@@ -593,6 +612,9 @@ def main(argv: list[str] | None = None) -> None:
             for scene in scenes_present(rows, args.scenes)
         }
         tables = report_markdown(rows, args.scenes, truncated)
+        tables += "\n" + section(
+            "pooled", pooled_report(rows, args.out, args.scenes, args.heldout_seed)
+        )
         (args.report / "eth_ucy_tables.md").write_text(tables)
         plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
         print(f"wrote eth_ucy.csv, eth_ucy_tables.md and eth_ucy_tails.png to {args.report}")
