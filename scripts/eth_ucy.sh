@@ -26,4 +26,6 @@ benchmark --out runs/eth_ucy_long --epochs 24 --variants 0 F --seeds 0 \
 
 # the most probable mode (minADE_1/minFDE_1) with the mode scorer, for the headline pair;
 # its per-window results are committed in results/, so this call only rebuilds the tables
-benchmark --out results/eth_ucy_modes --variants 0 F --seeds 0 --report docs/results/mode_scorer
+benchmark --out results/eth_ucy_modes --variants 0 F --seeds 0 1 2
+benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
+    --report docs/results/mode_scorer --heldout-seed 5
