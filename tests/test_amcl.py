@@ -1,5 +1,5 @@
-"""AMCLLoss: similarity-weighted hard-negative InfoNCE over a queue (paper Algorithm 1,
-DESIGN.md §4.2). Each loss value is re-derived by the literal loop in ``oracles.amcl_oracle``."""
+"""AMCLLoss: similarity-weighted hard-negative InfoNCE over a queue (paper Algorithm 1).
+Each loss value is re-derived by the literal loop in ``oracles.amcl_oracle``."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Long-tail attributes: prediction error (eq. 1), collision risk (eq. 2), state complexity
 (eq. 3) and the state categories (paper §"Multi-dimensional Long-Tail Attributes", §"Long-tail
-Evaluation Subsets"; DESIGN.md §4.5).
+Evaluation Subsets").
 
 Hand-computed scenarios come first; then literal per-sample loop oracles (written here, in float64,
 straight from the formulas) on random scenes; then invariance properties and bad input.

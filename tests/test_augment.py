@@ -1,4 +1,4 @@
-"""The four trajectory augmentations (paper §3.4.2, DESIGN.md §4.6): simplify (RDP), shift,
+"""The four trajectory augmentations (paper §3.4.2): simplify (RDP), shift,
 random_mask and subset. RDP is re-derived by the textbook recursion in pure Python floats."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""AttributeGuidedAugmenter: the dynamic strategy generator phi_aug (paper §3.4.1, DESIGN.md §4.6)
+"""AttributeGuidedAugmenter: the dynamic strategy generator phi_aug (paper §3.4.1)
 trained by REINFORCE through policy_loss."""
 
 from __future__ import annotations

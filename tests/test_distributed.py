@@ -1,5 +1,5 @@
 """Multi-process behaviour: every rank holds the same state, equal to one process fed the
-concatenated batches in rank order (DESIGN.md §3 "Under torch.distributed…", §4.2, §4.3).
+concatenated batches in rank order.
 
 Each scenario spawns two gloo processes once (module-scoped fixtures); several tests then read
 what the ranks saved. The workers live in ``_dist_workers.py`` (spawned children import them by

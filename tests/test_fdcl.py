@@ -1,5 +1,5 @@
-"""FDCLLoss: focused decoupled supervised contrastive loss on pseudo-labels (paper Algorithm 2,
-DESIGN.md §4.4). Each value is re-derived by the literal loop in ``oracles.fdcl_oracle``."""
+"""FDCLLoss: focused decoupled supervised contrastive loss on pseudo-labels (paper Algorithm 2).
+Each value is re-derived by the literal loop in ``oracles.fdcl_oracle``."""
 
 from __future__ import annotations
 

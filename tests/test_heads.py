@@ -1,5 +1,5 @@
 """AttributeHeads and attribute_loss: attribute disentanglement, value heads, gated fusion and
-the auxiliary loss L_attr (paper §3.6, §3.9, §3.10; DESIGN.md §4.7). The forward pass is
+the auxiliary loss L_attr (paper §3.6, §3.9, §3.10). The forward pass is
 re-derived by the literal per-sample, per-attribute, per-head loop in ``reference_forward``."""
 
 from __future__ import annotations

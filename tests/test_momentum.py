@@ -1,5 +1,5 @@
 """CosineMomentumSchedule and MomentumEncoder (paper §"Adaptive Contrastive Representation
-Learning", eq. for m(e) and the θ_k update; DESIGN.md §4.1)."""
+Learning", eq. for m(e) and the θ_k update)."""
 
 from __future__ import annotations
 

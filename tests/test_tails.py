@@ -1,5 +1,5 @@
-"""Long-tail evaluation subsets and the attribute normaliser (paper §"Long-tail Evaluation Subsets";
-DESIGN.md §4.5): Top p % masks by a stable descending sort of the valid samples, the
+"""Long-tail evaluation subsets and the attribute normaliser (paper §"Long-tail Evaluation
+Subsets"): Top p % masks by a stable descending sort of the valid samples, the
 Top 1-5 % / Rest / All subsets, and ``AttributeNormalizer`` (log1p + standardisation, quantiles).
 """
 

@@ -1,4 +1,4 @@
-r"""The reference SAIL trajectory predictor (SAIL §3.5 and §3.9; DESIGN §5).
+r"""The reference SAIL trajectory predictor (SAIL §3.5 and §3.9).
 
 Pipeline, all in the target's agent frame (origin at its current position, heading along +x):
 

@@ -1,4 +1,4 @@
-r"""Attribute disentanglement, prediction and gated fusion (SAIL §3.5.2 and §3.9, DESIGN §4.7).
+r"""Attribute disentanglement, prediction and gated fusion (SAIL §3.5.2 and §3.9).
 
 `AttributeHeads` sits between a scene interactor, which produces $K$ mode features
 $F_{\text{context}}$ per agent, and the trajectory decoder, which consumes $F_{\text{fused}}$.
