@@ -274,7 +274,7 @@ class SAILPredictor(nn.Module):
             history, history_valid, neighbours, neighbours_valid, lanes
         )
         loc, scale = self._decode(fused)
-        inputs = ModeInputs(target.detach(), fused.detach(), observed, loc.detach())
+        inputs = ModeInputs(target, fused, observed, loc)  # ModeScorer detaches them
         return SAILOutput(loc, scale, self.mode_scorer(inputs), fused.mean(dim=1), values)
 
     def embed(

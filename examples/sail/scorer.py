@@ -34,7 +34,7 @@ __all__ = ["ModeInputs", "ModeScorer"]
 
 
 class ModeInputs(NamedTuple):
-    """What `ModeScorer` reads, all detached from the predictor.
+    """What `ModeScorer` reads; it detaches every part from the predictor.
 
     Attributes
     ----------
