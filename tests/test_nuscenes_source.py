@@ -129,7 +129,7 @@ def test_a_short_training_run_lowers_the_loss(samples) -> None:
     for _ in range(3):
         last = trainer.train_epoch()
     assert last["task"] < first["task"]
-    assert trainer.efc.num_clusterings == 4
+    assert trainer.objective.efc.num_clusterings == 4
 
 
 def test_train_then_evaluate_writes_the_report(dataroot: Path, tmp_path: Path) -> None:

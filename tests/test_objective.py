@@ -7,7 +7,7 @@ import pytest
 import torch
 from torch import nn
 
-from longtail_contrast import AMCLLoss, FDCLLoss, attribute_loss
+from longtail_contrast import AMCLLoss, AttributeHeads, FDCLLoss, attribute_loss
 from longtail_contrast.objective import LongTailObjective, agent_indices
 
 D = 8
@@ -32,7 +32,7 @@ def batch(n: int = 12, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch
 
 
 def test_each_term_is_its_component_times_lambda() -> None:
-    encoder, objective = make(lambdas=(0.5, 2.0, 0.3))
+    encoder, objective = make(lambdas=(0.5, 2.0, 0.3), fdcl_during_warmup=True)
     x, x_view, attributes = batch()
     ids = torch.arange(12)
     valid = torch.ones(12, dtype=torch.bool)
@@ -86,6 +86,106 @@ def test_the_epoch_schedule_clusters_and_labels_feed_fdcl() -> None:
     objective.eval()  # no bank update, same labels
     torch.testing.assert_close(objective(pair[:, 0], ids, view=pair[:, 1])["fdcl"], expected)
     assert not objective.on_epoch_end(1)  # an epoch clusters once
+
+
+def test_fdcl_waits_for_the_first_clustering_by_default() -> None:
+    encoder, objective = make()  # the paper: the warm-up trains AMCL alone
+    x, x_view, _ = batch(48)
+    ids = torch.arange(48)
+    terms = objective(encoder(x), ids, view=encoder(x_view))
+    assert float(terms["fdcl"].detach()) == 0.0
+    terms["loss"].backward()  # a connected zero: every encoder parameter has a (zero) grad
+    assert all(p.grad is not None and float(p.grad.abs().sum()) == 0 for p in encoder.parameters())
+    objective.on_epoch_end(1)
+    pair = torch.stack([encoder(x), encoder(x_view)], 1)
+    expected = 0.1 * FDCLLoss()(pair, objective.efc.labels(ids))
+    torch.testing.assert_close(objective(pair[:, 0], ids, view=pair[:, 1])["fdcl"], expected)
+
+
+def test_efc_clusters_raw_or_normalised_embeddings() -> None:
+    x, _, _ = batch(48)
+    ids = torch.arange(48)
+    for normalize in (False, True):
+        encoder, objective = make(efc_normalize=normalize, efc_seed=3)
+        assert objective.efc.seed == 3
+        embedding = encoder(x)
+        objective(embedding, ids)
+        stored = embedding.detach()
+        expected = torch.nn.functional.normalize(stored, dim=1) if normalize else stored
+        torch.testing.assert_close(objective.efc.bank[:48], expected)
+
+
+def test_projection_head_feeds_the_contrastive_terms_only() -> None:
+    encoder, objective = make(projection_dim=16, fdcl_during_warmup=True)
+    x, x_view, attributes = batch()
+    ids = torch.arange(12)
+    embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
+    head, key_head = objective.projection, objective.key_projection.target
+    torch.testing.assert_close(key_head[0].weight, head[0].weight)  # a copy at the start
+    expected_amcl = AMCLLoss(D, 32, 8)(head(embedding), key_head(key), indices=ids)
+    pair = torch.stack([head(embedding), head(view)], 1)
+    expected_fdcl = 0.1 * FDCLLoss()(pair, torch.full((12,), -1))
+    values = objective.attribute_head(embedding.unsqueeze(1)).values  # on z, not g(z)
+    terms = objective(embedding, ids, key=key, view=view, attributes=attributes)
+    torch.testing.assert_close(terms["amcl"], expected_amcl)
+    torch.testing.assert_close(terms["fdcl"], expected_fdcl)
+    torch.testing.assert_close(terms["attr"], attribute_loss(values, attributes))
+    torch.testing.assert_close(objective.efc.bank[:12], embedding.detach())  # EFC keeps z
+    terms["loss"].backward()
+    assert all(float(p.grad.abs().sum()) > 0 for p in head.parameters())
+    with torch.no_grad():
+        for p in head.parameters():
+            p.add_(1.0)
+    before = [p.clone() for p in key_head.parameters()]
+    momentum = objective.step(0.0)
+    for old, new, online in zip(before, key_head.parameters(), head.parameters(), strict=True):
+        torch.testing.assert_close(new, momentum * old + (1 - momentum) * online)
+    _, restored = make(projection_dim=16, fdcl_during_warmup=True)
+    restored.load_state_dict(objective.state_dict())
+    for name in ("projection.0.weight", "key_projection.target.2.bias"):
+        torch.testing.assert_close(restored.state_dict()[name], objective.state_dict()[name])
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="projection_dim"):
+            make(projection_dim=bad)
+
+
+def test_fuse_gives_the_decoder_the_heads_the_loss_supervises() -> None:
+    heads = AttributeHeads(D)
+    encoder, objective = make(attribute_heads=heads)
+    assert objective.attribute_head is heads  # shared with the predictor that owns them
+    context = torch.randn(12, 4, D)
+    fusion = objective.fuse(context)
+    torch.testing.assert_close(fusion.fused, heads(context).fused)
+    x, _, attributes = batch()
+    terms = objective(encoder(x), torch.arange(12), attributes=attributes,
+                      attribute_values=fusion.values)  # fmt: skip
+    torch.testing.assert_close(terms["attr"], attribute_loss(fusion.values, attributes))
+    with pytest.raises(ValueError, match="attribute_heads must have dim"):
+        make(attribute_heads=AttributeHeads(2 * D))
+    _, bare = make(attribute_heads=False)
+    with pytest.raises(ValueError, match="fuse needs attribute heads"):
+        bare.fuse(context)
+
+
+def test_bad_input_changes_no_state() -> None:
+    encoder, objective = make(fdcl_during_warmup=True)
+    x, x_view, attributes = batch()
+    ids = torch.arange(12)
+    embedding, key = encoder(x), objective.key(x_view)
+    objective(embedding, ids, key=key)
+    queue, bank = objective.amcl.queue.keys.clone(), objective.efc.bank.clone()
+    calls = (
+        ({"key": key, "view": embedding[:5]}, "view must match"),
+        ({"key": key[:, :3]}, "key must match"),
+        ({"key": key, "attribute_values": torch.zeros(12, 3)}, "without the attributes"),
+        ({"key": key, "attributes": attributes, "attribute_values": torch.zeros(12)}, "(12, 3)"),
+    )
+    for kwargs, message in calls:
+        with pytest.raises(ValueError, match=message):
+            objective(embedding, ids, **kwargs)
+        assert len(objective.amcl.queue) == 12
+        assert torch.equal(objective.amcl.queue.keys, queue)
+        assert torch.equal(objective.efc.bank, bank)
 
 
 def test_step_moves_the_momentum_copy_towards_the_encoder() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import pytest
@@ -52,7 +53,7 @@ def test_training_lowers_the_loss_and_clusters(tmp_path: Path) -> None:
     assert all(torch.isfinite(torch.tensor(v)) for v in last.values())
     assert last["task"] < first["task"]
     # one warm-up epoch without labels, then a clustering at the end of every epoch
-    assert trainer.efc.num_clusterings == 3
+    assert trainer.objective.efc.num_clusterings == 3
     positions, probs = predict(trainer.model, data)
     assert positions.shape == (len(data), 3, 12, 2) and torch.isfinite(positions).all()
     assert torch.allclose(probs.sum(-1), torch.ones(len(data)))
@@ -74,7 +75,7 @@ def test_resuming_from_a_checkpoint_equals_training_straight_through(tmp_path: P
         straight.model.state_dict().values(), resumed.model.state_dict().values(), strict=True
     ):
         assert torch.equal(a, b)
-    assert torch.equal(straight.amcl.queue.keys, resumed.amcl.queue.keys)
+    assert torch.equal(straight.objective.amcl.queue.keys, resumed.objective.amcl.queue.keys)
     assert not (tmp_path / "run" / ".checkpoint.pt.tmp").exists()  # written, then renamed
 
 
@@ -98,7 +99,7 @@ def test_static_clustering_clusters_once(tmp_path: Path) -> None:
     trainer = Trainer(static, data)
     for _ in range(3):
         trainer.train_epoch()
-    assert trainer.efc.num_clusterings == 1
+    assert trainer.objective.efc.num_clusterings == 1
 
 
 def test_a_truncated_checkpoint_is_never_loaded_as_good(tmp_path: Path) -> None:
@@ -144,3 +145,53 @@ def test_the_command_line_sets_the_epoch_size_and_the_refit() -> None:
     for flag, bad in (("--samples-per-epoch", "0"), ("--mode-refit-epochs", "-1")):
         with pytest.raises(SystemExit):
             parser.parse_args([flag, bad])
+
+
+def test_the_command_line_sets_the_objective_options() -> None:
+    from examples.sail.train import build_parser, config_from_args
+
+    parser = build_parser("train")
+    samples = type(
+        "Shapes", (), {"history": torch.zeros(1, 8, 2), "future": torch.zeros(1, 12, 2)}
+    )()
+    default = config_from_args(parser.parse_args([]), samples)
+    assert (default.fdcl_during_warmup, default.efc_normalize, default.projection_dim) == (
+        False, False, None,
+    )  # fmt: skip
+    flags = ["--fdcl-during-warmup", "--efc-normalize", "--projection-dim", "64"]
+    chosen = config_from_args(parser.parse_args(flags), samples)
+    assert (chosen.fdcl_during_warmup, chosen.efc_normalize, chosen.projection_dim) == (
+        True, True, 64,
+    )  # fmt: skip
+    assert TrainConfig.from_dict(asdict(chosen)) == chosen
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--projection-dim", "0"])
+
+
+def test_the_trainer_is_built_on_the_objective(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
+    options = config()
+    options.projection_dim, options.efc_normalize = 16, True
+    trainer = Trainer(options, data)
+    objective = trainer.objective
+    # the decoder reads the heads L_attr supervises; the momentum copy is of the predictor
+    assert objective.attribute_head is trainer.model.attribute_heads
+    assert objective.key_encoder.online.model is trainer.model
+    optimised = {id(p) for group in trainer.optimizer.param_groups for p in group["params"]}
+    assert all(id(p) in optimised for p in objective.projection.parameters())
+    assert len(optimised) == sum(1 for _ in trainer.model.parameters()) + sum(
+        1 for _ in trainer.augmenter.parameters()
+    ) + sum(1 for _ in objective.projection.parameters())  # every parameter once
+    before = [p.clone() for p in objective.projection.parameters()]
+    first = trainer.train_epoch()
+    assert float(first["fdcl"]) == 0.0  # the paper: FDCL waits for the first clustering
+    after = objective.projection.parameters()
+    assert all(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    bank = objective.efc.bank[objective.efc.seen]
+    torch.testing.assert_close(bank.norm(dim=1), torch.ones(len(bank)))
+    assert trainer.train_epoch()["fdcl"] > 0  # clustered after epoch 1
+    path = save_checkpoint(trainer, tmp_path / "run")
+    resumed = Trainer(options, data)
+    resumed.load_state_dict(load_checkpoint(path))
+    for name, value in objective.state_dict().items():
+        assert torch.equal(value, resumed.objective.state_dict()[name]), name

@@ -15,14 +15,19 @@ policy stays uniform: one random strategy per sample); ``B`` without attribute s
 diagnostic, not in the paper: variant 0 with the attribute heads (the architecture of A–F
 without any of their losses); ``cv1`` constant velocity; ``cv20`` sampled constant velocity
 (the last velocity turned by an angle drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
+The options of `LongTailObjective` are variants too, each ``F`` with one option changed:
+``Fw`` FDCL during the warm-up as well, ``Fn`` EFC on L2-normalised embeddings, ``Fp`` a
+projection head (hidden width 64) before AMCL and FDCL; ``--variants`` names them (the default
+is the Table 8 set). Every run also keeps its per-window errors on the validation subset, from
+which `selection` chooses among the options.
 
-Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test errors,
-the selected epoch, its validation error, the training time), written atomically, so an
-interrupted benchmark resumes where it stopped (``--variants`` and ``--seeds`` choose what to
-add); ``--report`` then (re)writes the tables from whatever is cached: ``eth_ucy.csv`` (one
-row per scene, variant, seed, ranking and subset), ``eth_ucy_tables.md`` and
-``eth_ucy_tails.png``. Two rankings define the tails: ``cv`` (constant velocity's FDE) and
-``plain`` (variant 0's FDE with the same seed).
+Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test and
+validation errors, the selected epoch, its validation error, the training time), written
+atomically, so an interrupted benchmark resumes where it stopped (``--variants`` and
+``--seeds`` choose what to add); ``--report`` then (re)writes the tables from whatever is
+cached: ``eth_ucy.csv`` (one row per scene, variant, seed, ranking and subset),
+``eth_ucy_tables.md`` and ``eth_ucy_tails.png``. Two rankings define the tails: ``cv``
+(constant velocity's FDE) and ``plain`` (variant 0's FDE with the same seed).
 
 The tables end with constant velocity under a second protocol, the one of the constant-velocity
 paper's code (`truncated_windows`), because its published figures are measured that way.
@@ -53,10 +58,12 @@ from .model import SAILConfig
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
 from .train import Prepared, TrainConfig, Trainer, prepare
 
-TRAINED = ("0", "F", "A", "B", "C", "D", "E", "H")
+TABLE8 = ("0", "F", "A", "B", "C", "D", "E", "H")
+OPTIONS = ("Fw", "Fn", "Fp")
+TRAINED = (*TABLE8, *OPTIONS)
 BASELINES = ("cv1", "cv20")
 EVERY_PART_OFF = {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False}
-PARTS_OFF = {
+SETTINGS: dict[str, dict[str, object]] = {
     "0": EVERY_PART_OFF,
     "F": {},
     "A": {"agta": False},
@@ -65,6 +72,9 @@ PARTS_OFF = {
     "D": {"efc": False},
     "E": {"fdcl": False},
     "H": EVERY_PART_OFF,  # with the attribute heads, unlike "0" (see variant_config)
+    "Fw": {"fdcl_during_warmup": True},
+    "Fn": {"efc_normalize": True},
+    "Fp": {"projection_dim": 64},
 }
 COLUMNS = {"ade": "minADE", "fde": "minFDE", "ade1": "minADE_1", "fde1": "minFDE_1"}
 TOP1 = ("minADE_1", "minFDE_1")
@@ -105,7 +115,7 @@ def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
         max_shift=0.3,
         model=model,
     )
-    return replace(config, **PARTS_OFF[variant])
+    return replace(config, **SETTINGS[variant])
 
 
 def errors(model: torch.nn.Module, data: Prepared) -> dict[str, Tensor]:
@@ -203,6 +213,7 @@ def train_variant(
     trainer.refit_mode_scorer(budget.mode_refit_epochs)
     return {
         **errors(trainer.model, test),
+        "val": errors(trainer.model, val),
         "val_fde": best_fde,
         "epoch": best_epoch,
         "seconds": time.perf_counter() - start,
@@ -245,9 +256,11 @@ def run(
         if len(val) > budget.val_samples:  # a fixed, seed-independent subset
             keep = torch.randperm(len(val), generator=torch.Generator().manual_seed(0))
             val = val.select(keep[: budget.val_samples].sort().values)
-        if not baselines.exists():
+        if not baselines.exists() or "val_cv1" not in torch.load(baselines, weights_only=False):
             cv1, cv20 = (constant_velocity_errors(splits["test"], k, 0) for k in (1, MODES))
-            _save({"cv1": cv1, "cv20": cv20, "tokens": splits["test"].samples.tokens}, baselines)
+            result = {"cv1": cv1, "cv20": cv20, "tokens": splits["test"].samples.tokens}
+            result["val_cv1"] = constant_velocity_errors(val, 1, 0)  # ranks the val tails
+            _save(result, baselines)
         for variant, seed in wanted:
             print(f"{scene} {variant} seed {seed}: training", flush=True)
             result = train_variant(variant, seed, splits["train"], val, splits["test"], budget)
@@ -589,7 +602,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/eth_ucy"))
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
-    parser.add_argument("--variants", nargs="+", default=list(TRAINED), choices=TRAINED)
+    parser.add_argument("--variants", nargs="+", default=list(TABLE8), choices=TRAINED)
     parser.add_argument("--epochs", type=int, default=Budget.epochs)
     parser.add_argument("--samples-per-epoch", type=int, default=Budget.samples_per_epoch)
     parser.add_argument("--report", type=Path, default=None, help="write the CSV and tables here")

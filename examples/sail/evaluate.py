@@ -76,9 +76,9 @@ def _run(
 def model_run(name: str, model: SAILPredictor, data: Prepared, state: dict) -> RunPredictions:
     """The model's predictions with its EFC stability record (from the checkpoint ``state``)."""
     positions, probs = predict(model, data)
-    efc = state.get("efc", {})
-    epochs = efc.get("cluster_epochs", torch.zeros(0)).tolist()
-    aris = efc.get("stability_history", torch.zeros(0)).tolist()
+    objective = state.get("objective", {})
+    epochs = objective.get("efc.cluster_epochs", torch.zeros(0)).tolist()
+    aris = objective.get("efc.stability_history", torch.zeros(0)).tolist()
     # the first clustering has no predecessor to compare with: ARIs start at the second
     stability = tuple(zip((int(e) for e in epochs[1:]), aris, strict=True))
     return _run(name, positions, probs, data, stability)

@@ -28,15 +28,22 @@ __all__ = ["pooled_changes", "pooled_errors", "pooled_markdown", "pooled_ranking
 PERCENTS = (1, 2, 3, 4, 5)
 
 
-def pooled_errors(out: Path, scenes: list[str], variant: str, seed: int) -> Tensor | None:
-    """``(W,)`` per-window test minFDE (best of K) of one variant and seed over ``scenes``,
-    concatenated in their order; ``None`` unless every scene has the run."""
+def pooled_errors(
+    out: Path, scenes: list[str], variant: str, seed: int, split: str = "test"
+) -> Tensor | None:
+    """``(W,)`` per-window minFDE (best of K) of one variant and seed on ``split``
+    (``"test"`` or ``"val"``, each scene's fixed validation subset) over ``scenes``,
+    concatenated in their order; ``None`` unless every scene has the run (with its
+    validation errors, for ``"val"``)."""
     parts = []
     for scene in scenes:
         path = out / scene / f"{variant}-s{seed}.pt"
         if not path.exists():
             return None
-        parts.append(torch.load(path, weights_only=False)["fde"])
+        result = torch.load(path, weights_only=False)
+        if split == "val" and "val" not in result:
+            return None
+        parts.append(result["fde"] if split == "test" else result["val"]["fde"])
     return torch.cat(parts)
 
 
@@ -63,12 +70,15 @@ def pooled_changes(
     rankings: dict[str, Tensor],
     *,
     resamples: int = 2000,
+    split: str = "test",
 ) -> dict[str, dict[str, tuple[int, int, Change]]]:
     """Ranking → subset → ``(seeds, windows, change)`` of ``variant`` against variant 0 on
-    the pooled windows, over the ``seeds`` where both have every scene (empty without one)."""
+    the pooled windows of ``split``, over the ``seeds`` where both have every scene (empty
+    without one)."""
     ours, plain = {}, {}
     for seed in seeds:
-        a, b = pooled_errors(out, scenes, variant, seed), pooled_errors(out, scenes, "0", seed)
+        a = pooled_errors(out, scenes, variant, seed, split)
+        b = pooled_errors(out, scenes, "0", seed, split)
         if a is not None and b is not None:
             ours[seed], plain[seed] = a, b
     if not ours:

@@ -3,7 +3,11 @@
 ``python -m examples.sail.train --source nuscenes --dataroot PATH --out runs/nuscenes``
 ``python -m examples.sail.train --source eth_ucy --root PATH/TO/eth_ucy --scene eth --out runs/eth``
 
-Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0.1), where
+Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0.1). The long-tail
+terms and all their state (the momentum copy, AMCL's queue, EFC, FDCL, the attribute heads and
+the λ) are one `longtail_contrast.LongTailObjective`, the object a HiVT or QCNet user adds; the
+trainer keeps what is the example's own: the data, the predictor, L_task and the augmenter's
+policy loss. Per term:
 
 * L_attr (ADP) supervises the attribute heads with the normalised (y_e, y_r, y_s) of each
   sample (y_e: the constant-velocity baseline's FDE, or another model's per-sample minFDE given
@@ -12,7 +16,11 @@ Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0
   the distance between the two views' embeddings (REINFORCE);
 * L_amcl contrasts the online embedding with the momentum model's embedding of the second view;
 * L_fdcl pulls the two views together under EFC's pseudo-labels (re-clustered after the warm-up
-  and every few epochs).
+  and every few epochs); during the warm-up only with ``--fdcl-during-warmup`` (the paper trains
+  AMCL alone there).
+
+``--efc-normalize`` clusters L2-normalised embeddings and ``--projection-dim`` adds a projection
+head before the contrastive terms (options of the objective; the paper has neither).
 
 The ablations of the paper's Table 8 are flags: ``--no-agta`` (A: the augmenter's policy stays
 uniform, i.e. one random strategy per sample), ``--no-adp`` (B: no L_attr), ``--no-amcl`` (C),
@@ -34,20 +42,12 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 from torch.nn import functional as F
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from longtail_contrast import (
-    AMCLLoss,
-    AttributeGuidedAugmenter,
-    CosineMomentumSchedule,
-    EvolvingFeatureClustering,
-    FDCLLoss,
-    MomentumEncoder,
-    attribute_loss,
-)
+from longtail_contrast import AttributeGuidedAugmenter, LongTailObjective
 from longtail_contrast.attributes import AttributeNormalizer
 
 from .baselines import load_fde
@@ -74,6 +74,8 @@ class TrainConfig:
     modes after the last epoch (0: the scorer keeps what joint training gave it). They cost a
     forward pass over the training samples, whose scorer inputs are held in memory
     (``N × (D + K D + 2 T_h + 2 K T_f)`` floats), and steps of the small scorer only.
+    ``fdcl_during_warmup``, ``efc_normalize`` and ``projection_dim`` are the options of
+    `LongTailObjective` of the same names (their defaults are the paper's reading).
     """
 
     epochs: int = 120
@@ -97,10 +99,14 @@ class TrainConfig:
     workers: int = 0
     samples_per_epoch: int | None = None
     mode_refit_epochs: int = 16
+    fdcl_during_warmup: bool = False
+    efc_normalize: bool = False
+    projection_dim: int | None = None
     model: SAILConfig = field(default_factory=SAILConfig)
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        """The configuration `dataclasses.asdict` gave (e.g. a checkpoint's ``config``)."""
         values = dict(values)
         values["model"] = SAILConfig(**values["model"])
         values["lambdas"], values["momentum"] = tuple(values["lambdas"]), tuple(values["momentum"])
@@ -140,6 +146,18 @@ class _Batches(Dataset):
         return indices, self.data.samples.select(indices), self.data.attributes.values[indices]
 
 
+class _Embedder(nn.Module):
+    """`SAILPredictor.embed` as a module's forward: what `LongTailObjective` keeps a momentum
+    copy of (the copy holds the whole predictor; only its embedding is ever read)."""
+
+    def __init__(self, model: SAILPredictor) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, *inputs: Any) -> Tensor:
+        return self.model.embed(*inputs)
+
+
 class Trainer:
     """The training state of one run; `state_dict` holds all of it."""
 
@@ -150,26 +168,34 @@ class Trainer:
         random.seed(config.seed)
         self.generator = torch.Generator().manual_seed(config.seed)
         self.model = SAILPredictor(config.model)
-        base, final = config.momentum
-        self.key_model = MomentumEncoder(
-            self.model, CosineMomentumSchedule(base, final, total=config.epochs)
-        )
         self.augmenter = AttributeGuidedAugmenter(
             max_simplify=config.max_simplify, max_shift=config.max_shift
         )
-        parameters = list(self.model.parameters()) + list(self.augmenter.parameters())
-        self.optimizer = torch.optim.Adam(parameters, lr=config.lr)
-        dim = config.model.dim
-        self.amcl = AMCLLoss(dim, config.queue_size, config.num_negatives)
-        self.fdcl = FDCLLoss()
-        self.efc = EvolvingFeatureClustering(
+        heads = self.model.attribute_heads
+        self.objective = LongTailObjective(
+            _Embedder(self.model),
+            config.model.dim,
             len(train),
-            dim,
-            config.num_clusters,
-            config.warmup_epochs,
-            config.recluster_every if config.efc else None,
-            seed=config.seed,
+            lambdas=config.lambdas,
+            epochs=config.epochs,
+            momentum=config.momentum,
+            num_clusters=config.num_clusters,
+            warmup_epochs=config.warmup_epochs,
+            recluster_every=config.recluster_every if config.efc else None,
+            queue_size=config.queue_size,
+            num_negatives=config.num_negatives,
+            attribute_heads=heads if heads is not None else False,  # the decoder reads them
+            efc_seed=config.seed,
+            efc_normalize=config.efc_normalize,
+            fdcl_during_warmup=config.fdcl_during_warmup,
+            projection_dim=config.projection_dim,
         )
+        parameters = list(self.model.parameters()) + list(self.augmenter.parameters())
+        known = {id(parameter) for parameter in parameters}
+        parameters += [  # the objective's own (a projection head), not the shared heads
+            p for p in self.objective.parameters() if p.requires_grad and id(p) not in known
+        ]
+        self.optimizer = torch.optim.Adam(parameters, lr=config.lr)
         self.normalizer = AttributeNormalizer().fit(train.attributes.values)
         self.epoch = 0
         self.log: list[dict[str, float]] = []
@@ -180,11 +206,9 @@ class Trainer:
             "epoch": self.epoch,
             "log": self.log,
             "model": self.model.state_dict(),
-            "key_model": self.key_model.state_dict(),
+            "objective": self.objective.state_dict(),
             "augmenter": self.augmenter.state_dict(),
             "optimizer": self.optimizer.state_dict(),
-            "amcl": self.amcl.state_dict(),
-            "efc": self.efc.state_dict(),
             "normalizer": self.normalizer.state_dict(),
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
@@ -193,7 +217,7 @@ class Trainer:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.epoch, self.log = state["epoch"], list(state["log"])
-        for name in ("model", "key_model", "augmenter", "optimizer", "amcl", "efc", "normalizer"):
+        for name in ("model", "objective", "augmenter", "optimizer", "normalizer"):
             getattr(self, name).load_state_dict(state[name])
         self.generator.set_state(state["generator"])
         torch.set_rng_state(state["torch_rng"])
@@ -203,6 +227,7 @@ class Trainer:
         """One pass over the training samples; returns the epoch means of the loss terms."""
         config = self.config
         self.model.train()
+        self.objective.train()
         self.augmenter.train()
         order = torch.randperm(len(self.train), generator=self.generator)
         order = order[: config.samples_per_epoch]
@@ -217,17 +242,16 @@ class Trainer:
         totals: dict[str, float] = {}
         progress = tqdm(loader, desc=f"epoch {self.epoch + 1}/{config.epochs}", leave=False)
         for step, (indices, batch, attributes) in enumerate(progress):
-            terms = self._losses(indices, batch, attributes)
-            loss = sum(terms.values())
+            loss, terms = self._losses(indices, batch, attributes)
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()
-            self.key_model.update(self.epoch + (step + 1) / len(batches))
+            self.objective.step(self.epoch + (step + 1) / len(batches))
             for name, value in terms.items():
                 totals[name] = totals.get(name, 0.0) + float(value.detach())
             progress.set_postfix(loss=f"{float(loss.detach()):.3f}")
         self.epoch += 1
-        self.efc.step(self.epoch)
+        self.objective.on_epoch_end(self.epoch)
         means = {name: value / len(batches) for name, value in totals.items()}
         if self.epoch == config.epochs and config.mode_refit_epochs > 0:
             means["cls_refit"] = self.refit_mode_scorer()
@@ -284,35 +308,39 @@ class Trainer:
 
     def _losses(
         self, indices: Tensor, batch: AgentSamples, attributes: Tensor
-    ) -> dict[str, Tensor]:
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """The step's loss and its terms (for the log): L_task, the objective's terms and
+        the augmenter's policy loss."""
         config = self.config
         history, history_valid = batch.history, batch.history_valid
         neighbours, neighbours_valid = batch.observed_neighbours
         normalised = self.normalizer.transform(attributes)
         output = self.model(history, history_valid, neighbours, neighbours_valid, batch.lanes)
-        terms = {"task": task_loss(output, batch.future, batch.future_valid)["total"]}
-        lambda_attr, lambda_amcl, lambda_fdcl = config.lambdas
+        task = task_loss(output, batch.future, batch.future_valid)["total"]
+        inputs: dict[str, Tensor] = {}
         if config.adp and output.attribute_values is not None:
-            terms["attr"] = lambda_attr * attribute_loss(output.attribute_values, normalised)
-        if not (config.amcl or config.fdcl):
-            return terms
-        view = self.augmenter(history, history_valid, normalised, generator=self.generator)
-        context = (neighbours, neighbours_valid, batch.lanes)
-        # the views need only the embedding: no decoding of their modes
-        if config.amcl:
-            with torch.no_grad():
-                key = self.key_model.target.embed(view.traj, view.valid, *context)
-            terms["amcl"] = lambda_amcl * self.amcl(output.embedding, key, indices=indices)
-        second = self.model.embed(view.traj, view.valid, *context)
-        if config.fdcl:
-            views = torch.stack([output.embedding, second], dim=1)
-            terms["fdcl"] = lambda_fdcl * self.fdcl(views, self.efc.labels(indices))
-        if config.agta:
-            # a view far from the original in embedding space is a harder, more useful view
-            distance = 1 - torch.cosine_similarity(output.embedding, second, dim=1).detach()
-            terms["policy"] = self.augmenter.policy_loss(view, distance)
-        self.efc.update(output.embedding.detach(), indices)
-        return terms
+            # the heads the decoder read (the objective's, shared with the model)
+            inputs |= {"attributes": normalised, "attribute_values": output.attribute_values}
+        policy = None
+        if config.amcl or config.fdcl:
+            view = self.augmenter(history, history_valid, normalised, generator=self.generator)
+            context = (neighbours, neighbours_valid, batch.lanes)
+            # the views need only the embedding: no decoding of their modes
+            if config.amcl:
+                inputs["key"] = self.objective.key(view.traj, view.valid, *context)
+            second = self.model.embed(view.traj, view.valid, *context)
+            if config.fdcl:
+                inputs["view"] = second
+            if config.agta:
+                # a view far from the original in embedding space is a harder, more useful view
+                distance = 1 - torch.cosine_similarity(output.embedding, second, dim=1).detach()
+                policy = self.augmenter.policy_loss(view, distance)
+        objective = self.objective(output.embedding, indices, **inputs)
+        loss = task + objective.pop("loss")
+        terms = {"task": task, **objective}
+        if policy is not None:
+            loss, terms["policy"] = loss + policy, policy
+        return loss, terms
 
 
 def save_checkpoint(trainer: Trainer, folder: Path) -> Path:
@@ -457,6 +485,20 @@ def build_parser(description: str) -> argparse.ArgumentParser:
         default=TrainConfig.mode_refit_epochs,
         help="passes of L_cls alone that fit the mode scorer after the last epoch (0: none)",
     )
+    group.add_argument(
+        "--fdcl-during-warmup",
+        action="store_true",
+        help="FDCL from the first step (default, the paper: only after the first clustering)",
+    )
+    group.add_argument(
+        "--efc-normalize", action="store_true", help="EFC clusters L2-normalised embeddings"
+    )
+    group.add_argument(
+        "--projection-dim",
+        type=_count(1),
+        default=None,
+        help="hidden width of a projection head before AMCL and FDCL (default: none)",
+    )
     group.add_argument("--out", type=Path, default=Path("runs/sail"))
     group.add_argument(
         "--name", default=None, help="the run's name in reports (default: SAIL w/o <parts off>)"
@@ -481,6 +523,9 @@ def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainCo
         workers=args.workers,
         samples_per_epoch=args.samples_per_epoch,
         mode_refit_epochs=args.mode_refit_epochs,
+        fdcl_during_warmup=args.fdcl_during_warmup,
+        efc_normalize=args.efc_normalize,
+        projection_dim=args.projection_dim,
         model=model_config(args, samples),
         **{part: getattr(args, part) for part in PARTS},
     )

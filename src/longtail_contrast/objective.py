@@ -24,10 +24,11 @@ from typing import Any
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from ._checks import check_choice, check_features, check_labels, check_valid
 from .clustering import EvolvingFeatureClustering
-from .heads import AttributeHeads, attribute_loss
+from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss
 from .momentum import CosineMomentumSchedule, MomentumEncoder
 
@@ -48,7 +49,13 @@ class LongTailObjective(nn.Module):
       of the positive view (`key`) and the queue of past keys;
     * $L_{fdcl}$ (with ``view``): `FDCLLoss` of the two online views $(z, z')$ under EFC's
       pseudo-labels of ``indices`` (``-1``, i.e. only the other view, before the first
-      clustering).
+      clustering; by default, as the paper's warm-up trains AMCL alone, FDCL is a zero until
+      the first clustering).
+
+    A predictor whose decoder reads attribute-aware features (the paper's ADP) calls `fuse` on
+    its mode features, decodes ``fused`` and passes ``values`` as ``attribute_values``; then
+    $L_{attr}$ supervises the heads the decoder reads. A predictor that owns its heads (the
+    reference predictor) passes them as ``attribute_heads``: the objective then uses them.
 
     A term whose input is not given is left out; each term is weighted by its λ, and
     ``"loss"`` is their sum. In training mode the valid embeddings also enter EFC's memory
@@ -75,10 +82,27 @@ class LongTailObjective(nn.Module):
         EFC's $C$ (5), warm-up (10) and period (5); ``recluster_every=None`` clusters once.
     queue_size, num_negatives
         AMCL's queue (4096) and mined negatives (256).
-    attribute_heads : bool
-        Own an `AttributeHeads` for $L_{attr}$ (``attribute_head`` holds it).
+    attribute_heads : bool or AttributeHeads
+        ``True``: own a new `AttributeHeads` for $L_{attr}$ (``attribute_head`` holds it);
+        an `AttributeHeads` instance: use it (shared with the predictor that owns it);
+        ``False``: none.
     efc_backend : str
         EFC's k-means backend (``"faiss"``, ``"torch"`` or ``"auto"``).
+    efc_seed : int
+        Seed of EFC's k-means++ initialisation.
+    efc_normalize : bool
+        Cluster the L2-normalised embeddings (the cosine geometry that AMCL and FDCL
+        compare) instead of the raw ones (``False``, the paper's memory bank of encoded
+        features).
+    fdcl_during_warmup : bool
+        ``False`` (the paper: the warm-up trains AMCL alone): $L_{fdcl}$ is a connected
+        zero until EFC's first clustering. ``True``: FDCL from the first step, where each
+        agent's only positive before the first clustering is its other view.
+    projection_dim : int, optional
+        Hidden width of a projection head $g$ (Linear–ReLU–Linear to $D$, as SimCLR and MoCo
+        v2) between the embedding and the contrastive terms: AMCL compares $g(z)$ with the
+        momentum copy of $g$ on ``key``, FDCL compares $g(z)$ and $g(z')$; EFC and the
+        attribute heads keep $z$. ``None`` (the paper): no head.
     reduction : {"mean", "sum"}
         Of every term over the valid agents.
 
@@ -107,30 +131,83 @@ class LongTailObjective(nn.Module):
         recluster_every: int | None = 5,
         queue_size: int = 4096,
         num_negatives: int = 256,
-        attribute_heads: bool = True,
+        attribute_heads: bool | AttributeHeads = True,
         efc_backend: str = "faiss",
+        efc_seed: int = 0,
+        efc_normalize: bool = False,
+        fdcl_during_warmup: bool = False,
+        projection_dim: int | None = None,
         reduction: str = "mean",
     ) -> None:
         super().__init__()
         if len(lambdas) != 3 or any(not float(w) >= 0 for w in lambdas):
             raise ValueError(f"lambdas must be three weights >= 0, got {lambdas}")
+        if projection_dim is not None and (
+            isinstance(projection_dim, bool)
+            or not isinstance(projection_dim, int)
+            or projection_dim < 1
+        ):
+            raise ValueError(
+                f"projection_dim must be an integer >= 1 or None, got {projection_dim!r}"
+            )
+        if isinstance(attribute_heads, AttributeHeads) and attribute_heads.dim != int(dim):
+            raise ValueError(f"attribute_heads must have dim {dim}, got {attribute_heads.dim}")
         self.dim = int(dim)
         self.lambdas = tuple(float(w) for w in lambdas)
         self.reduction = check_choice("reduction", reduction, REDUCTIONS)
+        self.efc_normalize = bool(efc_normalize)
+        self.fdcl_during_warmup = bool(fdcl_during_warmup)
         base, final = momentum
-        self.key_encoder = MomentumEncoder(encoder, CosineMomentumSchedule(base, final, epochs))
+        schedule = CosineMomentumSchedule(base, final, epochs)
+        self.key_encoder = MomentumEncoder(encoder, schedule)
+        self.projection: nn.Module | None = None
+        self.key_projection: MomentumEncoder | None = None
+        if projection_dim is not None:
+            self.projection = nn.Sequential(
+                nn.Linear(self.dim, projection_dim), nn.ReLU(), nn.Linear(projection_dim, self.dim)
+            )
+            self.key_projection = MomentumEncoder(self.projection, schedule)
         self.amcl = AMCLLoss(self.dim, queue_size, num_negatives, reduction=self.reduction)
         self.fdcl = FDCLLoss(reduction=self.reduction)
         self.efc = EvolvingFeatureClustering(
-            num_samples, self.dim, num_clusters, warmup_epochs, recluster_every, efc_backend
+            num_samples,
+            self.dim,
+            num_clusters,
+            warmup_epochs,
+            recluster_every,
+            efc_backend,
+            seed=efc_seed,
         )
-        self.attribute_head = AttributeHeads(self.dim) if attribute_heads else None
+        if isinstance(attribute_heads, AttributeHeads):
+            self.attribute_head: AttributeHeads | None = attribute_heads
+        else:
+            self.attribute_head = AttributeHeads(self.dim) if attribute_heads else None
         self.last_terms: dict[str, Tensor] = {}  # detached, for logging (not state)
 
     def key(self, *args: Any, **kwargs: Any) -> Any:
         """The momentum encoder's output on the given inputs, without grad: AMCL's ``key``
         (whatever the encoder returns, e.g. QCNet's ``scene_enc`` dict)."""
         return self.key_encoder(*args, **kwargs)
+
+    def fuse(self, context: Tensor, *, mask: Tensor | None = None) -> AttributeOutput:
+        """The attribute heads on a predictor's mode features (ADP's gated fusion).
+
+        Parameters
+        ----------
+        context : Tensor
+            ``(N, K, D)`` mode features $F_{context}$ of the agents.
+        mask : Tensor, optional
+            As `AttributeHeads.forward`.
+
+        Returns
+        -------
+        AttributeOutput
+            ``fused`` ``(N, K, D)`` is $F_{fused}$, for the predictor's decoder; ``values``
+            ``(N, 3)`` go to `forward` as ``attribute_values``.
+        """
+        if self.attribute_head is None:
+            raise ValueError("fuse needs attribute heads; the objective has none")
+        return self.attribute_head(context, mask=mask)
 
     def forward(
         self,
@@ -140,6 +217,7 @@ class LongTailObjective(nn.Module):
         key: Tensor | None = None,
         view: Tensor | None = None,
         attributes: Tensor | None = None,
+        attribute_values: Tensor | None = None,
         valid: Tensor | None = None,
     ) -> dict[str, Tensor]:
         """The weighted long-tail terms and their sum.
@@ -157,6 +235,9 @@ class LongTailObjective(nn.Module):
             ``(N, D)`` online embeddings of the second view, for $L_{fdcl}$.
         attributes : Tensor, optional
             ``(N, 3)`` normalised $(y_e, y_r, y_s)$, for $L_{attr}$ (needs attribute heads).
+        attribute_values : Tensor, optional
+            ``(N, 3)`` the heads' predictions from `fuse` (with ``attributes``); by default
+            the heads see the embedding as one mode.
         valid : Tensor, optional
             ``(N,)`` bool, True = an agent the terms use (e.g. QCNet's target agents).
 
@@ -166,39 +247,35 @@ class LongTailObjective(nn.Module):
             Scalars: ``"attr"``, ``"amcl"``, ``"fdcl"`` (those computed, each already times
             its λ) and ``"loss"``, their sum.
         """
-        check_features("embedding", embedding, "(N, D)", 2)
-        n = embedding.shape[0]
-        if embedding.shape[1] != self.dim:
-            raise ValueError(f"embedding must be (N, {self.dim}), got {tuple(embedding.shape)}")
-        check_labels("indices", indices, n)
-        mask = check_valid("valid", valid, (n,), embedding.device)
-        if bool(mask.any()) and (
-            int(indices[mask].min()) < 0 or int(indices[mask].max()) >= self.efc.num_samples
-        ):
-            raise ValueError(f"indices of valid agents must lie in [0, {self.efc.num_samples})")
+        mask = self._check(embedding, indices, key, view, attributes, attribute_values, valid)
         # invalid agents take no part, whatever their ids (agent_indices gives them -1)
         indices = torch.where(mask, indices, torch.zeros_like(indices))
         lambda_attr, lambda_amcl, lambda_fdcl = self.lambdas
         terms: dict[str, Tensor] = {}
         if attributes is not None:
-            if self.attribute_head is None:
-                raise ValueError("attributes given, but the objective has no attribute heads")
-            values = self.attribute_head(embedding.unsqueeze(1)).values
+            values = attribute_values
+            if values is None:
+                values = self.attribute_head(embedding.unsqueeze(1)).values
             terms["attr"] = lambda_attr * attribute_loss(
                 values, attributes, mask, reduction=self.reduction
             )
+        query = embedding if self.projection is None else self.projection(embedding)
         if key is not None:
-            terms["amcl"] = lambda_amcl * self.amcl(embedding, key, indices=indices, mask=mask)
+            if self.key_projection is not None:
+                key = self.key_projection(key)
+            terms["amcl"] = lambda_amcl * self.amcl(query, key, indices=indices, mask=mask)
         if view is not None:
-            if view.shape != embedding.shape:
-                raise ValueError(
-                    f"view must match embedding {tuple(embedding.shape)}, got {tuple(view.shape)}"
-                )
-            labels = self.efc.labels(indices)
-            pair = torch.stack([embedding, view], dim=1)
-            terms["fdcl"] = lambda_fdcl * self.fdcl(pair, labels, mask=mask)
+            if self.fdcl_during_warmup or self.efc.num_clusterings > 0:
+                projected = view if self.projection is None else self.projection(view)
+                pair = torch.stack([query, projected], dim=1)
+                terms["fdcl"] = lambda_fdcl * self.fdcl(pair, self.efc.labels(indices), mask=mask)
+            else:  # the warm-up trains AMCL alone
+                terms["fdcl"] = (view * 0).sum()
         if self.training:  # on every rank, even one without a valid agent (a collective)
-            self.efc.update(embedding.detach()[mask], indices[mask])
+            stored = embedding.detach()[mask]
+            if self.efc_normalize:
+                stored = F.normalize(stored, dim=1)
+            self.efc.update(stored, indices[mask])
         # connected to the embedding and to the objective's own parameters (the attribute
         # heads) even when a term is not asked for: DDP with find_unused_parameters=False
         total = embedding.sum() * 0
@@ -211,9 +288,51 @@ class LongTailObjective(nn.Module):
         self.last_terms = {name: value.detach() for name, value in terms.items()}
         return terms
 
+    def _check(
+        self,
+        embedding: Tensor,
+        indices: Tensor,
+        key: Tensor | None,
+        view: Tensor | None,
+        attributes: Tensor | None,
+        attribute_values: Tensor | None,
+        valid: Tensor | None,
+    ) -> Tensor:
+        """Every input of `forward` checked before any state changes; returns the valid
+        mask."""
+        check_features("embedding", embedding, "(N, D)", 2)
+        n = embedding.shape[0]
+        if embedding.shape[1] != self.dim:
+            raise ValueError(f"embedding must be (N, {self.dim}), got {tuple(embedding.shape)}")
+        check_labels("indices", indices, n)
+        mask = check_valid("valid", valid, (n,), embedding.device)
+        if bool(mask.any()) and (
+            int(indices[mask].min()) < 0 or int(indices[mask].max()) >= self.efc.num_samples
+        ):
+            raise ValueError(f"indices of valid agents must lie in [0, {self.efc.num_samples})")
+        for name, value in (("key", key), ("view", view)):
+            if value is not None and (
+                not isinstance(value, Tensor) or value.shape != embedding.shape
+            ):
+                shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+                raise ValueError(
+                    f"{name} must match embedding {tuple(embedding.shape)}, got {shape}"
+                )
+        if attributes is not None and self.attribute_head is None:
+            raise ValueError("attributes given, but the objective has no attribute heads")
+        if attribute_values is not None:
+            if attributes is None:
+                raise ValueError("attribute_values given without the attributes they predict")
+            if not isinstance(attribute_values, Tensor) or attribute_values.shape != (n, 3):
+                raise ValueError(f"attribute_values must be ({n}, 3), from fuse")
+        return mask
+
     def step(self, progress: float) -> float:
         """After each optimiser step: the momentum update at ``progress`` (fractional
-        epochs); returns the momentum used."""
+        epochs) of the encoder's copy (and of the projection head's); returns the momentum
+        used."""
+        if self.key_projection is not None:
+            self.key_projection.update(progress)
         return self.key_encoder.update(progress)
 
     def on_epoch_end(self, epoch: int) -> bool:
