@@ -42,6 +42,9 @@ exclude_docs: |
   results/eth_ucy_tables.md
   results/long_budget/eth_ucy_tables.md
   results/mode_scorer/eth_ucy_tables.md
+  results/study_tables.md
+  results/study_selection.md
+  results/study_epochs.md
 
 nav:
   - Home: index.md
@@ -64,6 +67,7 @@ nav:
       - Data: examples/data.md
       - Report: examples/report.md
   - Results on ETH/UCY: results/eth_ucy.md
+  - "Does SAIL improve the tail?": results/study.md
   - Integrations: integrations.md
   - Performance: performance.md
   - API reference: api.md

@@ -76,20 +76,20 @@ def trainer(full: bool, batch_size: int, data: object) -> Trainer:
 def step(run: Trainer, indices: torch.Tensor) -> None:
     """One training step of `Trainer.train_epoch` on the samples at ``indices``."""
     batch = run.train.samples.select(indices)
-    terms = run._losses(indices, batch, run.train.attributes.values[indices])
-    loss = sum(terms.values())
+    loss, _ = run._losses(indices, batch, run.train.attributes.values[indices])
     run.optimizer.zero_grad()
     loss.backward()
     run.optimizer.step()
-    run.key_model.update(0.5)
+    run.objective.step(0.5)
 
 
 def throughputs(data: object, batch_size: int, repeats: int) -> tuple[float, float]:
     """Samples per second of full SAIL and of the plain predictor, timed alternately."""
     full, plain = trainer(True, batch_size, data), trainer(False, batch_size, data)
     # pseudo-labels for FDCL, as after the warm-up
-    full.efc.update(torch.randn(len(data), full.config.model.dim), torch.arange(len(data)))
-    full.efc.recluster()
+    efc = full.objective.efc
+    efc.update(torch.randn(len(data), full.config.model.dim), torch.arange(len(data)))
+    efc.recluster()
     generator = torch.Generator().manual_seed(1)
 
     def indices() -> torch.Tensor:

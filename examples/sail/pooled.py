@@ -29,12 +29,17 @@ PERCENTS = (1, 2, 3, 4, 5)
 
 
 def pooled_errors(
-    out: Path, scenes: list[str], variant: str, seed: int, split: str = "test"
+    out: Path,
+    scenes: list[str],
+    variant: str,
+    seed: int,
+    split: str = "test",
+    metric: str = "fde",
 ) -> Tensor | None:
-    """``(W,)`` per-window minFDE (best of K) of one variant and seed on ``split``
-    (``"test"`` or ``"val"``, each scene's fixed validation subset) over ``scenes``,
-    concatenated in their order; ``None`` unless every scene has the run (with its
-    validation errors, for ``"val"``)."""
+    """``(W,)`` per-window ``metric`` (``"fde"`` or ``"ade"``: minFDE or minADE, best of K)
+    of one variant and seed on ``split`` (``"test"`` or ``"val"``, each scene's fixed
+    validation subset) over ``scenes``, concatenated in their order; ``None`` unless every
+    scene has the run (with its validation errors, for ``"val"``)."""
     parts = []
     for scene in scenes:
         path = out / scene / f"{variant}-s{seed}.pt"
@@ -43,7 +48,7 @@ def pooled_errors(
         result = torch.load(path, weights_only=False)
         if split == "val" and "val" not in result:
             return None
-        parts.append(result["fde"] if split == "test" else result["val"]["fde"])
+        parts.append(result[metric] if split == "test" else result["val"][metric])
     return torch.cat(parts)
 
 

@@ -1,0 +1,106 @@
+"""study.csv and the validation-only choice of the objective's options, from a fake cache."""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import asdict
+from pathlib import Path
+
+import pytest
+import torch
+from _eth_ucy_cache import fake_cache
+
+from examples.sail import eth_ucy_benchmark as bench
+from examples.sail.intervals import Change
+from examples.sail.selection import choose, selection_markdown, val_changes
+from examples.sail.study import COLUMNS, eth_ucy_rows, write_study
+
+SCENES = ("eth", "hotel")
+
+
+def test_the_rows_are_the_pooled_means_and_paired_changes(tmp_path: Path) -> None:
+    fake_cache(tmp_path, bench.Budget())
+    rows = eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES)
+    assert len(rows) == 2 * 2 * 7  # (0, F) × (cv, plain_heldout) × the seven subsets
+    cell = {(r["variant"], r["ranking"], r["subset"]): r for r in rows}
+    top = cell[("F", "cv", "Top 1%")]
+    # seed 0 only (seed 1 ranks); the two hardest windows by cv: F 5 m against 0's 10 m
+    assert (top["n_seeds"], top["n_samples"], top["minFDE"], top["minADE"]) == (1, 2, 5.0, 2.5)
+    assert top["change_pct"] == pytest.approx(-50.0)
+    everything = cell[("F", "plain_heldout", "All")]
+    assert everything["n_samples"] == 200
+    assert everything["minFDE"] == pytest.approx((0.5 * 99 + 5) / 100)
+    plain = cell[("0", "cv", "Top 1%")]
+    assert (plain["minFDE"], plain["change_pct"], plain["ci_low_pct"]) == (10.0, 0.0, 0.0)
+    paths = write_study(rows, tmp_path / "report")
+    assert [p.name for p in paths] == ["study.csv", "study_tables.md", "study.png"]
+    with open(paths[0]) as file:
+        read = list(csv.DictReader(file))
+    assert tuple(read[0]) == COLUMNS and len(read) == len(rows)
+    assert float(next(r for r in read if r["variant"] == "F")["change_pct"]) < 0
+    text = paths[1].read_text()
+    assert "### eth_ucy, ranking `cv`" in text and "-50.0 %" in text
+
+
+def test_a_variant_without_variant_0_of_its_seed_is_left_out(tmp_path: Path) -> None:
+    fake_cache(tmp_path, bench.Budget())
+    for scene in SCENES:
+        (tmp_path / scene / "0-s0.pt").unlink()
+    rows = eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES)
+    assert rows == []
+
+
+def val_cache(out: Path, changes: dict[str, tuple[float, float]]) -> None:
+    """Val errors per variant: 100 windows per scene; a variant's ``(hard, easy)`` scale of
+    variant 0's errors on the hardest window (by cv) of each scene and on the others."""
+    budget = asdict(bench.Budget())
+    for scene in SCENES:
+        rank = torch.arange(100, dtype=torch.float64)
+        (out / scene).mkdir(parents=True)
+        baselines = {"cv1": (rank, rank), "cv20": (rank, rank), "val_cv1": (rank, rank)}
+        torch.save(baselines, out / scene / "baselines.pt")
+        plain = 1.0 + rank / 100
+        for variant, (hard, easy) in {"0": (1.0, 1.0), **changes}.items():
+            fde = plain * easy
+            fde[-1] = plain[-1] * hard
+            val = {"ade": fde / 2, "fde": fde}
+            result = {"ade": fde, "fde": fde, "val": val, "budget": budget}
+            bench._save(result, out / scene / f"{variant}-s0.pt")
+
+
+def test_the_choice_reads_validation_only_and_respects_the_all_limit(tmp_path: Path) -> None:
+    # Fn: best tail but All +10 %; Fp: a smaller tail gain within the limit; F: no gain
+    val_cache(tmp_path, {"F": (1.0, 1.0), "Fn": (0.5, 1.1), "Fp": (0.8, 1.0)})
+    changes = val_changes(tmp_path, list(SCENES), ["F", "Fn", "Fp", "Fw"], [0], resamples=100)
+    assert set(changes) == {"F", "Fn", "Fp"}  # Fw has no run
+    assert changes["Fn"]["Top 1%"][2].percent == pytest.approx(-50.0)
+    assert changes["Fn"]["All"][2].percent > 2.0
+    assert choose(changes) == "Fp"
+    assert choose(changes, max_all_pct=20.0) == "Fn"
+    assert "| **Fp** | 1 |" in selection_markdown(changes, "Fp")
+    for scene in SCENES:  # a run cached before validation errors were kept is no candidate
+        result = torch.load(tmp_path / scene / "Fp-s0.pt", weights_only=False)
+        del result["val"]
+        bench._save(result, tmp_path / scene / "Fp-s0.pt")
+    assert set(val_changes(tmp_path, list(SCENES), ["F", "Fp"], [0], resamples=100)) == {"F"}
+
+
+def test_without_a_qualifying_candidate_the_lowest_all_is_chosen() -> None:
+    def table(tail: float, everything: float) -> dict[str, tuple[int, int, Change]]:
+        return {"Top 1%": (1, 2, Change(tail, tail, tail)),
+                "All": (1, 200, Change(everything, everything, everything))}  # fmt: skip
+
+    assert choose({"F": table(-9.0, 5.0), "Fp": table(-1.0, 3.0)}) == "Fp"
+    with pytest.raises(ValueError, match="no candidate"):
+        choose({})
+
+
+def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
+    from examples.sail.study import selected_epochs
+
+    fake_cache(tmp_path, bench.Budget())
+    for scene, epoch in (("eth", 3), ("hotel", 8)):
+        path = tmp_path / scene / "F-s0.pt"
+        bench._save(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
+    table = selected_epochs(tmp_path, [0], SCENES, ("F",))
+    assert "| F | 2 | 3: 1, 8: 1 | 50 % |" in table
