@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +54,22 @@ def test_variants_switch_off_exactly_their_parts() -> None:
     assert heads_only.model.use_attribute_heads
     assert not any(getattr(heads_only, p) for p in ("agta", "adp", "amcl", "efc", "fdcl"))
     assert full.samples_per_epoch == budget.samples_per_epoch and full.epochs == budget.epochs
+    # the paper's reading by default; each option variant changes its one option only
+    assert (full.fdcl_during_warmup, full.efc_normalize, full.projection_dim) == (
+        False,
+        False,
+        None,
+    )
+    options = (
+        ("Fw", "fdcl_during_warmup", True),
+        ("Fn", "efc_normalize", True),
+        ("Fp", "projection_dim", 64),
+    )
+    for variant, field, value in options:
+        option = bench.variant_config(variant, 0, budget)
+        assert option == replace(full, **{field: value})
+    with pytest.raises(ValueError, match="variant must be one of"):
+        bench.variant_config("G", 0, budget)
 
 
 def test_constant_velocity_baselines() -> None:

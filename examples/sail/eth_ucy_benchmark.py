@@ -42,7 +42,7 @@ import math
 import os
 import statistics
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -57,25 +57,9 @@ from .evaluate import predict
 from .model import SAILConfig
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
 from .train import Prepared, TrainConfig, Trainer, prepare
+from .variants import TABLE8, TRAINED, with_variant
 
-TABLE8 = ("0", "F", "A", "B", "C", "D", "E", "H")
-OPTIONS = ("Fw", "Fn", "Fp")
-TRAINED = (*TABLE8, *OPTIONS)
 BASELINES = ("cv1", "cv20")
-EVERY_PART_OFF = {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False}
-SETTINGS: dict[str, dict[str, object]] = {
-    "0": EVERY_PART_OFF,
-    "F": {},
-    "A": {"agta": False},
-    "B": {"adp": False},
-    "C": {"amcl": False},
-    "D": {"efc": False},
-    "E": {"fdcl": False},
-    "H": EVERY_PART_OFF,  # with the attribute heads, unlike "0" (see variant_config)
-    "Fw": {"fdcl_during_warmup": True},
-    "Fn": {"efc_normalize": True},
-    "Fp": {"projection_dim": 64},
-}
 COLUMNS = {"ade": "minADE", "fde": "minFDE", "ade1": "minADE_1", "fde1": "minFDE_1"}
 TOP1 = ("minADE_1", "minFDE_1")
 SUBSETS = ("Top 1%", "Top 2%", "Top 3%", "Top 4%", "Top 5%", "Rest", "All")
@@ -98,12 +82,7 @@ class Budget:
 
 def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
     """The training configuration of one variant: the paper's defaults within the budget."""
-    model = SAILConfig(
-        num_modes=MODES,
-        history_steps=OBSERVED,
-        future_steps=FUTURE,
-        use_attribute_heads=variant != "0",
-    )
+    model = SAILConfig(num_modes=MODES, history_steps=OBSERVED, future_steps=FUTURE)
     config = TrainConfig(
         epochs=budget.epochs,
         seed=seed,
@@ -115,7 +94,7 @@ def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
         max_shift=0.3,
         model=model,
     )
-    return replace(config, **SETTINGS[variant])
+    return with_variant(config, variant)
 
 
 def errors(model: torch.nn.Module, data: Prepared) -> dict[str, Tensor]:
