@@ -24,12 +24,5 @@ benchmark --out runs/eth_ucy --report-only --report docs/results
 benchmark --out runs/eth_ucy_long --epochs 24 --variants 0 F --seeds 0 \
     --report docs/results/long_budget
 
-# the study (docs: "Does SAIL improve the tail?"): 0, F (the objective's defaults) and Fw
-# on five seeds, the options Fn and Fp on seed 0 (the choice is made on validation windows),
-# variant 0 of seed 5 ranks the pooled tails. Every run's per-window results are committed in
-# results/, so on a clone these calls only rebuild the tables (the mode-scorer ones too).
-benchmark --out results/eth_ucy_modes --variants 0 F Fw --seeds 0 1 2 3 4
-benchmark --out results/eth_ucy_modes --variants Fn Fp --seeds 0
-benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
-    --report docs/results/mode_scorer --heldout-seed 5
-.venv/bin/python -m examples.sail.study --eth-ucy results/eth_ucy_modes --out docs/results
+# the most probable mode with the mode scorer and the study of docs/results/study.md: see
+# scripts/study.sh, which runs them (their per-window results are committed in results/)

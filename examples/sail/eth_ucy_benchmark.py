@@ -53,7 +53,7 @@ from longtail_contrast.metrics import long_tail_table, min_ade, min_fde
 
 from .baselines import constant_velocity
 from .eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource, read_tracks
-from .evaluate import predict
+from .evaluate import sample_errors
 from .model import SAILConfig
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
 from .train import Prepared, TrainConfig, Trainer, prepare
@@ -95,19 +95,6 @@ def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
         model=model,
     )
     return with_variant(config, variant)
-
-
-def errors(model: torch.nn.Module, data: Prepared) -> dict[str, Tensor]:
-    """``(N,)`` per-sample errors: ``ade``/``fde`` over all modes (best of 20) and
-    ``ade1``/``fde1`` of the most probable mode."""
-    positions, probs = predict(model, data)
-    future, valid = data.samples.future, data.samples.future_valid
-    return {
-        "ade": min_ade(positions, future, valid),
-        "fde": min_fde(positions, future, valid),
-        "ade1": min_ade(positions, future, valid, probs, k=1),
-        "fde1": min_fde(positions, future, valid, probs, k=1),
-    }
 
 
 def sampled_constant_velocity(history: Tensor, samples: int, seed: int) -> Tensor:
@@ -184,15 +171,15 @@ def train_variant(
     best_fde, best_state, best_epoch = math.inf, None, 0
     for _ in range(budget.epochs):
         trainer.train_epoch()
-        val_fde = float(errors(trainer.model, val)["fde"].mean())
+        val_fde = float(sample_errors(trainer.model, val)["fde"].mean())
         if val_fde < best_fde:
             best_fde, best_epoch = val_fde, trainer.epoch
             best_state = copy.deepcopy(trainer.model.state_dict())
     trainer.model.load_state_dict(best_state)
     trainer.refit_mode_scorer(budget.mode_refit_epochs)
     return {
-        **errors(trainer.model, test),
-        "val": errors(trainer.model, val),
+        **sample_errors(trainer.model, test),
+        "val": sample_errors(trainer.model, val),
         "val_fde": best_fde,
         "epoch": best_epoch,
         "seconds": time.perf_counter() - start,

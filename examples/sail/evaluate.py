@@ -20,12 +20,14 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from longtail_contrast.metrics import min_ade, min_fde
+
 from .baselines import constant_velocity, load_fde
 from .model import SAILPredictor
 from .report import RunPredictions, write_report
 from .train import CHECKPOINT, PARTS, Prepared, TrainConfig, load_checkpoint, load_samples, prepare
 
-__all__ = ["baseline_run", "evaluate_run", "model_run", "predict"]
+__all__ = ["baseline_run", "evaluate_run", "model_run", "predict", "sample_errors"]
 
 
 @torch.no_grad()
@@ -71,6 +73,19 @@ def _run(
         tokens=samples.tokens,
         stability=stability,
     )
+
+
+def sample_errors(model: SAILPredictor, data: Prepared) -> dict[str, Tensor]:
+    """``(N,)`` per-sample errors: ``ade``/``fde`` over all modes (best of K) and
+    ``ade1``/``fde1`` of the most probable mode."""
+    positions, probs = predict(model, data)
+    future, valid = data.samples.future, data.samples.future_valid
+    return {
+        "ade": min_ade(positions, future, valid),
+        "fde": min_fde(positions, future, valid),
+        "ade1": min_ade(positions, future, valid, probs, k=1),
+        "fde1": min_fde(positions, future, valid, probs, k=1),
+    }
 
 
 def model_run(name: str, model: SAILPredictor, data: Prepared, state: dict) -> RunPredictions:

@@ -7,6 +7,8 @@ seeds and of windows, minADE and minFDE (best of K, metres, mean over seeds of t
 mean) and the mean paired change of minFDE against variant 0 of the same seed with its 95 %
 two-level bootstrap interval (`intervals.paired_change`; variant 0's own rows read 0).
 
+Rows of the controlled study (`synthetic_study`, ``--synthetic``) also rank by the world's
+own behaviour labels (``world``: one subset per rare behaviour, ``Rest`` the ordinary samples).
 ETH/UCY rows are over the pooled test windows of the five leave-one-out scenes (`pooled`),
 ranked by constant velocity's FDE (``cv``) and by variant 0 trained with a seed that is not
 compared (``plain_heldout``). Nothing is trained here: a run that is not cached is left out.
@@ -224,14 +226,46 @@ def selected_epochs(
     return "\n".join(lines) + "\n"
 
 
+def synthetic_rows(out: Path, heldout_seed: int, seeds: list[int]) -> list[dict[str, object]]:
+    """The rows of the controlled study's cache ``out`` (`synthetic_study`): rankings
+    ``world`` (the world's behaviour labels), ``cv`` and ``plain_heldout``, over ``seeds``
+    but ``heldout_seed``."""
+    from .synthetic_study import label_subsets
+
+    if not (out / "baselines.pt").exists():
+        return []
+    baselines = torch.load(out / "baselines.pt", weights_only=False)
+    errors: Errors = {}
+    for variant in VARIANTS:
+        for seed in seeds:
+            path = out / f"{variant}-s{seed}.pt"
+            if seed != heldout_seed and path.exists():
+                result = torch.load(path, weights_only=False)
+                errors.setdefault(variant, {})[seed] = {m: result[m] for m in ("ade", "fde")}
+    subsets = {
+        "world": label_subsets(baselines["labels"]),
+        "cv": tail_subsets(baselines["cv1"][1], PERCENTS),
+    }
+    heldout = out / f"0-s{heldout_seed}.pt"
+    if heldout.exists():
+        plain = torch.load(heldout, weights_only=False)["fde"]
+        subsets["plain_heldout"] = tail_subsets(plain, PERCENTS)
+    return study_rows("synthetic", errors, subsets)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--eth-ucy", type=Path, required=True, help="eth_ucy_benchmark's --out")
+    parser.add_argument(
+        "--synthetic", type=Path, default=None, help="synthetic_study's --out (optional)"
+    )
     parser.add_argument("--heldout-seed", type=int, default=5)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     args = parser.parse_args(argv)
     rows = eth_ucy_rows(args.eth_ucy, args.heldout_seed, args.seeds)
+    if args.synthetic is not None:
+        rows += synthetic_rows(args.synthetic, args.heldout_seed, args.seeds)
     for path in write_study(rows, args.out):
         print(f"wrote {path}")
     seeds = [s for s in args.seeds if s != args.heldout_seed]

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# The study behind docs/results/study.md ("Does SAIL improve the tail?"): the ETH/UCY
+# leave-one-out runs and the controlled study on the generated world, then every table and
+# the plot from the cached results. The runs' per-window results are committed in results/,
+# so on a clone the training calls find them cached and only the tables are rebuilt.
+# Usage: bash scripts/study.sh path/to/eth_ucy
+set -euo pipefail
+cd "$(dirname "$0")/.."
+root="$1"
+source scripts/_env.sh .venv dev,docs,nuscenes,lightning
+benchmark() { .venv/bin/python -m examples.sail.eth_ucy_benchmark --root "$root" "$@"; }
+
+# ETH/UCY: 0, F (the objective's defaults) and Fw on five seeds, the options Fn and Fp on
+# seed 0 (chosen on validation windows); variant 0 of seed 5 ranks the pooled tails
+benchmark --out results/eth_ucy_modes --variants 0 F Fw --seeds 0 1 2 3 4
+benchmark --out results/eth_ucy_modes --variants Fn Fp --seeds 0
+benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
+    --report docs/results/mode_scorer --heldout-seed 5
+
+# the generated world, labelled by construction (a database in data/nuscenes-study/)
+.venv/bin/python -m examples.sail.synthetic_study --out results/synthetic \
+    --variants 0 F Fw --seeds 0 1 2
+.venv/bin/python -m examples.sail.synthetic_study --out results/synthetic --variants 0 --seeds 5
+
+.venv/bin/python -m examples.sail.study --eth-ucy results/eth_ucy_modes \
+    --synthetic results/synthetic --out docs/results

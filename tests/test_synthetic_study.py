@@ -1,0 +1,52 @@
+"""The controlled study on the generated world: labels by construction, cached runs, rows."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from examples.sail.synthetic_study import label_subsets
+
+TINY = {"vehicles_per_scene": 6}
+
+
+def test_label_subsets_are_the_behaviours_present_rest_and_all() -> None:
+    subsets = label_subsets(["ordinary", "hard_brake", "near_miss", "ordinary", "hard_brake"])
+    assert list(subsets) == ["hard_brake", "near_miss", "Rest", "All"]  # no lane change here
+    assert subsets["hard_brake"].tolist() == [False, True, False, False, True]
+    assert subsets["Rest"].tolist() == [True, False, False, True, False]
+    assert bool(subsets["All"].all())
+
+
+def test_runs_are_cached_with_labels_and_read_as_study_rows(tmp_path: Path) -> None:
+    pytest.importorskip("nuscenes")
+    from examples.sail.study import COLUMNS, synthetic_rows
+    from examples.sail.synthetic_study import SyntheticBudget, run, world_labels
+    from examples.sail.traffic_world import BEHAVIOURS, WorldOptions
+
+    budget = SyntheticBudget(
+        scene_seconds=10.0, world_seed=1, epochs=2, samples_per_epoch=64, warmup_epochs=1
+    )
+    out = tmp_path / "results"
+    run(tmp_path / "db", out, ["0", "F"], [0], budget, world_options=TINY)
+    baselines = torch.load(out / "baselines.pt", weights_only=False)
+    n = len(baselines["tokens"])
+    labels = world_labels(1, WorldOptions.from_kwargs(scene_seconds=10.0, **TINY))
+    assert baselines["labels"] == [labels[t] for t in baselines["tokens"]]
+    assert set(baselines["labels"]) <= set(BEHAVIOURS)
+    for variant in ("0", "F"):
+        result = torch.load(out / f"{variant}-s0.pt", weights_only=False)
+        assert result["fde"].shape == (n,) and torch.isfinite(result["fde"]).all()
+        assert len(result["log"]) == 2 and "cls_refit" in result["log"][-1]
+    stamp = (out / "F-s0.pt").stat().st_mtime_ns
+    run(tmp_path / "db", out, ["0", "F"], [0], budget, world_options=TINY)
+    assert (out / "F-s0.pt").stat().st_mtime_ns == stamp  # cached: nothing trained again
+    rows = synthetic_rows(out, heldout_seed=5, seeds=[0])
+    assert {r["ranking"] for r in rows} == {"world", "cv"}  # no held-out variant 0 yet
+    assert all(set(r) == set(COLUMNS) and r["dataset"] == "synthetic" for r in rows)
+    everything = next(
+        r for r in rows if (r["variant"], r["ranking"], r["subset"]) == ("F", "cv", "All")
+    )
+    assert everything["n_samples"] == n and everything["n_seeds"] == 1
