@@ -107,8 +107,8 @@ def test_neighbour_order_does_not_matter() -> None:
     permuted["neighbours"] = batch["neighbours"][:, perm]
     permuted["neighbours_valid"] = batch["neighbours_valid"][:, perm]
     out2 = model(**permuted, lanes=lanes)
-    for x, y in zip(out, out2, strict=True):
-        torch.testing.assert_close(x, y, atol=1e-5, rtol=1e-5)
+    for name in ("loc", "scale", "logits", "embedding", "attribute_values"):
+        torch.testing.assert_close(getattr(out, name), getattr(out2, name), atol=1e-5, rtol=1e-5)
 
 
 def test_gradients_reach_every_stage() -> None:
@@ -245,3 +245,26 @@ def test_embed_is_the_embedding_of_the_forward_pass() -> None:
     lanes = _lanes()
     embedding = model(**batch, lanes=lanes).embedding
     torch.testing.assert_close(model.embed(**batch, lanes=lanes), embedding, rtol=0, atol=0)
+
+
+def test_a_second_view_reuses_the_surroundings_and_gets_the_same_embedding() -> None:
+    model = _model(6)
+    batch, lanes = _batch(), _lanes()
+    output = model(**batch, lanes=lanes)
+    view = dict(batch, history=batch["history"] + 0.1, history_valid=batch["history_valid"].clone())
+    view["history_valid"][1, :3] = False  # a masked view, as the augmenter makes
+    direct = model.embed(**view, lanes=lanes)
+    reused = model.embed(**view, lanes=lanes, context=output.context)
+    torch.testing.assert_close(reused, direct)
+    # the gradient reaches the encoder through the reused neighbour tokens as well
+    model.zero_grad()
+    reused.sum().backward()
+    grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+    model.zero_grad()
+    model.embed(**view, lanes=lanes).sum().backward()
+    lane = "lane_encoder.embed.0.weight"
+    assert lane in grads and float(grads[lane].abs().sum()) > 0
+    for name, grad in grads.items():
+        torch.testing.assert_close(grad, model.get_parameter(name).grad, msg=name)
+    with pytest.raises(ValueError, match="SceneContext of these 2 targets"):
+        model.embed(**_batch(n=2), context=output.context)

@@ -34,6 +34,7 @@ from torch.nn import functional as F
 from longtail_contrast import AttributeHeads
 
 from .lanes import LaneGraph, LaneGraphEncoder
+from .layers import AgentEncoder, SceneInteractor, last_valid, mlp
 from .scorer import ModeInputs, ModeScorer
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
     "SAILConfig",
     "SAILOutput",
     "SAILPredictor",
+    "SceneContext",
     "SceneInteractor",
 ]
 
@@ -92,6 +94,26 @@ class SAILConfig:
             raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
 
 
+class SceneContext(NamedTuple):
+    """The interactor's tokens of a target's surroundings (its neighbours, then the lane
+    nodes): they do not depend on the target's own history, so a second view of the same
+    targets (the augmenter changes only the history) reuses them (`SAILPredictor.embed`).
+
+    Attributes
+    ----------
+    tokens : Tensor
+        ``(N, S, D)`` features $F_{neighbors}$ and $F_m$.
+    positions : Tensor
+        ``(N, S, 2)`` their current positions in the target's frame (for $F_p$).
+    valid : Tensor
+        ``(N, S)`` bool.
+    """
+
+    tokens: Tensor
+    positions: Tensor
+    valid: Tensor
+
+
 class SAILOutput(NamedTuple):
     """What `SAILPredictor` returns.
 
@@ -109,6 +131,9 @@ class SAILOutput(NamedTuple):
     attribute_values : Tensor or None
         ``(N, 3)`` predicted attributes $(\\hat y_e, \\hat y_r, \\hat y_s)$ for
         `longtail_contrast.attribute_loss`; ``None`` without attribute heads.
+    context : SceneContext or None
+        The tokens of the surroundings, for `SAILPredictor.embed` of a second view (``None``
+        in an output built by hand: the losses do not read it).
     """
 
     loc: Tensor
@@ -116,94 +141,7 @@ class SAILOutput(NamedTuple):
     logits: Tensor
     embedding: Tensor
     attribute_values: Tensor | None
-
-
-def _mlp(inp: int, hidden: int, out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(inp, hidden), nn.ReLU(), nn.Linear(hidden, out))
-
-
-def last_valid(points: Tensor, valid: Tensor) -> Tensor:
-    """``(..., T, 2)`` → ``(..., 2)``: the position at the last valid step (0 if none)."""
-    steps = torch.arange(valid.shape[-1], device=valid.device)
-    index = torch.where(valid, steps, -1).amax(dim=-1)  # (...,), -1 when nothing is valid
-    picked = points.gather(-2, index.clamp(min=0)[..., None, None].expand(*index.shape, 1, 2))
-    return picked.squeeze(-2) * (index >= 0).unsqueeze(-1).to(points.dtype)
-
-
-class AgentEncoder(nn.Module):
-    r"""Embedding → Transformer encoder → GRU over one agent's observed track.
-
-    Per step $t$ the input is $[p_t, p_t - p_{t-1}, v_t]$ (position, displacement to the
-    previous step, valid flag); the displacement is 0 unless both steps are valid and
-    invalid steps have zero position. Invalid steps are masked out of the self-attention and
-    zeroed before the GRU. An agent with no valid step gets a zero embedding (never NaN).
-
-    Parameters
-    ----------
-    dim, steps, layers, heads, dropout
-        Width $D$, number of observed steps, Transformer layers, attention heads, dropout.
-    """
-
-    def __init__(self, dim: int, steps: int, layers: int, heads: int, dropout: float) -> None:
-        super().__init__()
-        self.steps = steps
-        self.embed = nn.Linear(5, dim)
-        self.time = nn.Parameter(torch.empty(steps, dim))
-        nn.init.trunc_normal_(self.time, std=0.02)
-        layer = nn.TransformerEncoderLayer(
-            dim, heads, dim_feedforward=4 * dim, dropout=dropout, batch_first=True
-        )
-        self.transformer = nn.TransformerEncoder(layer, layers, enable_nested_tensor=False)
-        self.gru = nn.GRU(dim, dim, batch_first=True)
-
-    def forward(self, track: Tensor, valid: Tensor) -> Tensor:
-        """``track (B, T, 2)``, ``valid (B, T)`` bool → ``(B, D)``."""
-        validf = valid.to(track.dtype).unsqueeze(-1)
-        position = track * validf
-        both = torch.zeros_like(validf)
-        both[:, 1:] = validf[:, 1:] * validf[:, :-1]
-        step = torch.zeros_like(position)
-        step[:, 1:] = position[:, 1:] - position[:, :-1]
-        x = self.embed(torch.cat([position, step * both, validf], dim=-1)) + self.time
-        any_valid = valid.any(dim=1)
-        # an all-invalid row would have every key masked (NaN): let it attend to everything
-        ignore = ~valid & any_valid.unsqueeze(1)
-        x = self.transformer(x, src_key_padding_mask=ignore)
-        _, hidden = self.gru(x * validf)
-        return hidden[-1] * any_valid.unsqueeze(-1).to(x.dtype)
-
-
-class SceneInteractor(nn.Module):
-    r"""$F_{context} = \mathrm{MHA}(H_{mode}, [F_a, F_m] + F_p, [F_a, F_m] + F_p)$.
-
-    $H_{mode} = Q + \phi(F_{target})$ with $K$ learned queries $Q \in \mathbb{R}^{K \times D}$,
-    $F_p = \mathrm{MLP}(x, y)$ of each token's current position in the agent frame (for an
-    agent, its last valid observed position). The attention is followed by a residual,
-    LayerNorm and a feed-forward block. The keys carry no index information, so the result
-    is invariant to the order of the neighbours and lanes.
-    """
-
-    def __init__(self, dim: int, modes: int, heads: int, dropout: float) -> None:
-        super().__init__()
-        self.queries = nn.Parameter(torch.empty(modes, dim))
-        nn.init.normal_(self.queries, std=1.0)
-        self.query_proj = _mlp(dim, dim, dim)
-        self.position = _mlp(2, dim, dim)
-        self.attention = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
-        self.norm1 = nn.LayerNorm(dim)
-        self.ffn = _mlp(dim, 4 * dim, dim)
-        self.norm2 = nn.LayerNorm(dim)
-
-    def forward(self, target: Tensor, tokens: Tensor, positions: Tensor, valid: Tensor) -> Tensor:
-        """``target (N, D)``, ``tokens (N, S, D)``, ``positions (N, S, 2)``, ``valid (N, S)``
-        bool (token 0, the target, must be valid) → ``(N, K, D)``."""
-        queries = self.queries.unsqueeze(0) + self.query_proj(target).unsqueeze(1)
-        keys = tokens + self.position(positions)
-        attended, _ = self.attention(
-            queries, keys, keys, key_padding_mask=~valid, need_weights=False
-        )
-        context = self.norm1(queries + attended)
-        return self.norm2(context + self.ffn(context))
+    context: SceneContext | None = None
 
 
 class SAILPredictor(nn.Module):
@@ -243,7 +181,7 @@ class SAILPredictor(nn.Module):
         self.step_queries = nn.Parameter(torch.empty(config.future_steps, d))  # z_t
         nn.init.trunc_normal_(self.step_queries, std=0.02)
         self.decoder = nn.GRU(d, d, batch_first=True)
-        self.output_head = _mlp(2 * d, 2 * d, 4)  # phi_MLP(h_t, h_0) -> (dc, s)
+        self.output_head = mlp(2 * d, 2 * d, 4)  # phi_MLP(h_t, h_0) -> (dc, s)
         self.mode_scorer = ModeScorer(d, config.history_steps, config.future_steps)  # pi
 
     def forward(
@@ -270,12 +208,13 @@ class SAILPredictor(nn.Module):
         lanes : LaneGraph, optional
             The lane graph; ``None`` (ETH/UCY) contributes no tokens.
         """
-        target, fused, values, observed = self._encode(
+        target, fused, values, observed, context = self._encode(
             history, history_valid, neighbours, neighbours_valid, lanes
         )
         loc, scale = self._decode(fused)
         inputs = ModeInputs(target, fused, observed, loc)  # ModeScorer detaches them
-        return SAILOutput(loc, scale, self.mode_scorer(inputs), fused.mean(dim=1), values)
+        logits = self.mode_scorer(inputs)
+        return SAILOutput(loc, scale, logits, fused.mean(dim=1), values, context)
 
     def embed(
         self,
@@ -284,11 +223,21 @@ class SAILPredictor(nn.Module):
         neighbours: Tensor,
         neighbours_valid: Tensor | None,
         lanes: LaneGraph | None = None,
+        *,
+        context: SceneContext | None = None,
     ) -> Tensor:
         """``(N, D)``: `forward`'s ``embedding`` alone (arguments as there), without decoding
         the modes. The contrastive views need nothing else, and the decoder (``N K``
-        sequences) is a large part of a forward pass."""
-        fused = self._encode(history, history_valid, neighbours, neighbours_valid, lanes)[1]
+        sequences) is a large part of a forward pass.
+
+        With ``context`` (`SAILOutput.context` of a pass over the same targets, e.g. the
+        original of an augmented history), only the target's history is encoded and the
+        surroundings' tokens are reused (``neighbours`` and ``lanes`` are then not read):
+        the same value as without it, for a fraction of the encoder's work.
+        """
+        fused = self._encode(
+            history, history_valid, neighbours, neighbours_valid, lanes, context=context
+        )[1]
         return fused.mean(dim=1)
 
     @torch.no_grad()
@@ -302,7 +251,7 @@ class SAILPredictor(nn.Module):
     ) -> ModeInputs:
         """What `mode_scorer` reads for these inputs (arguments as in `forward`), without
         gradients: ``mode_scorer(model.mode_inputs(...))`` equals ``model(...).logits``."""
-        target, fused, _, observed = self._encode(
+        target, fused, _, observed, _ = self._encode(
             history, history_valid, neighbours, neighbours_valid, lanes
         )
         return ModeInputs(target, fused, observed, self._decode(fused)[0])
@@ -314,47 +263,62 @@ class SAILPredictor(nn.Module):
         neighbours: Tensor,
         neighbours_valid: Tensor | None,
         lanes: LaneGraph | None,
-    ) -> tuple[Tensor, Tensor, Tensor | None, Tensor]:
-        """$F_{target}$ ``(N, D)``, $F_{fused}$ ``(N, K, D)``, the attribute values and the
-        observed history (zero where invalid)."""
+        *,
+        context: SceneContext | None = None,
+    ) -> tuple[Tensor, Tensor, Tensor | None, Tensor, SceneContext]:
+        """$F_{target}$ ``(N, D)``, $F_{fused}$ ``(N, K, D)``, the attribute values, the
+        observed history (zero where invalid) and the surroundings' tokens (``context``, when
+        given, instead of encoding the neighbours and lanes)."""
         cfg = self.config
         history, history_valid, neighbours, neighbours_valid = self._check(
             history, history_valid, neighbours, neighbours_valid
         )
-        n, a = neighbours.shape[:2]
-        # one encoder pass over the targets and all their neighbours: F_a = {F_target, F_nbr}
-        tracks = torch.cat([history.unsqueeze(1), neighbours], dim=1)
-        tracks_valid = torch.cat([history_valid.unsqueeze(1), neighbours_valid], dim=1)
-        agents = self.encoder(
-            tracks.reshape(n * (a + 1), cfg.history_steps, 2),
-            tracks_valid.reshape(n * (a + 1), cfg.history_steps),
-        ).view(n, a + 1, -1)
-        target = agents[:, 0]  # F_target (N, D)
-        tokens = [agents]
-        positions = [last_valid(tracks, tracks_valid)]
-        valid = [tracks_valid.any(dim=-1)]
-        valid[0][:, 0] = True
-        if lanes is not None and self._check_lanes(lanes, n).nodes.shape[1] > 0:
-            lane_valid = lanes.valid
-            if lane_valid is None:
-                lane_valid = torch.ones(
-                    lanes.nodes.shape[:2], dtype=torch.bool, device=lanes.nodes.device
-                )
-            tokens.append(self.lane_encoder(lanes))
-            positions.append(lanes.nodes[..., :2])
-            valid.append(lane_valid.to(history.device))
-        context = self.interactor(
-            target, torch.cat(tokens, 1), torch.cat(positions, 1), torch.cat(valid, 1)
+        n = history.shape[0]
+        if context is None:
+            # one encoder pass over the targets and all their neighbours: F_a = {F_target, F_nbr}
+            a = neighbours.shape[1]
+            tracks = torch.cat([history.unsqueeze(1), neighbours], dim=1)
+            tracks_valid = torch.cat([history_valid.unsqueeze(1), neighbours_valid], dim=1)
+            agents = self.encoder(
+                tracks.reshape(n * (a + 1), cfg.history_steps, 2),
+                tracks_valid.reshape(n * (a + 1), cfg.history_steps),
+            ).view(n, a + 1, -1)
+            target, positions = agents[:, 0], last_valid(tracks, tracks_valid)
+            tokens, positions = [agents[:, 1:]], [positions[:, 1:]]
+            valid = [tracks_valid[:, 1:].any(dim=-1)]
+            if lanes is not None and self._check_lanes(lanes, n).nodes.shape[1] > 0:
+                lane_valid = lanes.valid
+                if lane_valid is None:
+                    lane_valid = torch.ones(
+                        lanes.nodes.shape[:2], dtype=torch.bool, device=lanes.nodes.device
+                    )
+                tokens.append(self.lane_encoder(lanes))
+                positions.append(lanes.nodes[..., :2])
+                valid.append(lane_valid.to(history.device))
+            context = SceneContext(
+                torch.cat(tokens, 1), torch.cat(positions, 1), torch.cat(valid, 1)
+            )
+        else:
+            if not isinstance(context, SceneContext) or context.tokens.shape[0] != n:
+                raise ValueError(f"context must be the SceneContext of these {n} targets")
+            target = self.encoder(history, history_valid)
+        own = last_valid(history, history_valid).unsqueeze(1)
+        always = torch.ones(n, 1, dtype=torch.bool, device=history.device)  # the target token
+        context_out = self.interactor(
+            target,
+            torch.cat([target.unsqueeze(1), context.tokens], 1),
+            torch.cat([own, context.positions], 1),
+            torch.cat([always, context.valid], 1),
         )  # F_context (N, K, D)
 
         if self.attribute_heads is not None:
-            attributes = self.attribute_heads(context)
+            attributes = self.attribute_heads(context_out)
             fused, values = attributes.fused, attributes.values
         else:
-            fused, values = context, None
+            fused, values = context_out, None
 
         observed = history * history_valid.unsqueeze(-1).to(history.dtype)
-        return target, fused, values, observed
+        return target, fused, values, observed, context
 
     def _decode(self, fused: Tensor) -> tuple[Tensor, Tensor]:
         """$F_{fused}$ ``(N, K, D)`` → Laplace ``loc`` and ``scale``, ``(N, K, T_f, 2)`` each."""

@@ -328,7 +328,8 @@ class Trainer:
             # the views need only the embedding: no decoding of their modes
             if config.amcl:
                 inputs["key"] = self.objective.key(view.traj, view.valid, *context)
-            second = self.model.embed(view.traj, view.valid, *context)
+            # the view changes only the history: the surroundings' tokens are the original's
+            second = self.model.embed(view.traj, view.valid, *context, context=output.context)
             if config.fdcl:
                 inputs["view"] = second
             if config.agta:
