@@ -86,8 +86,10 @@ def main() -> None:
     config = TrainConfig(epochs=2, queue_size=4096, model=model_config)
     trainer = Trainer(config, prepare(samples))
     for _ in range(4096 // AGENTS + 1):  # fill the AMCL queue and the EFC bank
-        trainer.amcl.queue.enqueue(torch.randn(AGENTS, model_config.dim), torch.arange(AGENTS))
-    trainer.efc.update(torch.randn(AGENTS, model_config.dim), torch.arange(AGENTS))
+        trainer.objective.amcl.queue.enqueue(
+            torch.randn(AGENTS, model_config.dim), torch.arange(AGENTS)
+        )
+    trainer.objective.efc.update(torch.randn(AGENTS, model_config.dim), torch.arange(AGENTS))
     bare = SAILPredictor(model_config)
     bare.load_state_dict(trainer.model.state_dict())
     for model in (bare, trainer.model):

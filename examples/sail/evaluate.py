@@ -25,7 +25,8 @@ from longtail_contrast.metrics import min_ade, min_fde
 from .baselines import constant_velocity, load_fde
 from .model import SAILPredictor
 from .report import RunPredictions, write_report
-from .train import CHECKPOINT, PARTS, Prepared, TrainConfig, load_checkpoint, load_samples, prepare
+from .sources import load_samples
+from .train import CHECKPOINT, PARTS, Prepared, TrainConfig, load_checkpoint, prepare
 
 __all__ = ["baseline_run", "evaluate_run", "model_run", "predict", "sample_errors"]
 

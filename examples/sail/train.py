@@ -55,9 +55,9 @@ from .data import AgentSamples, LongTailAttributes, long_tail_attributes
 from .losses import best_mode, task_loss
 from .model import SAILConfig, SAILPredictor
 from .scorer import ModeInputs
+from .sources import add_source_arguments, load_samples, model_config
 
 CHECKPOINT = "checkpoint.pt"
-SOURCES = ("nuscenes", "eth_ucy")
 PARTS = ("agta", "adp", "amcl", "efc", "fdcl")
 
 
@@ -324,12 +324,12 @@ class Trainer:
         policy = None
         if config.amcl or config.fdcl:
             view = self.augmenter(history, history_valid, normalised, generator=self.generator)
-            context = (neighbours, neighbours_valid, batch.lanes)
+            surroundings = (neighbours, neighbours_valid, batch.lanes)
             # the views need only the embedding: no decoding of their modes
             if config.amcl:
-                inputs["key"] = self.objective.key(view.traj, view.valid, *context)
+                inputs["key"] = self.objective.key(view.traj, view.valid, *surroundings)
             # the view changes only the history: the surroundings' tokens are the original's
-            second = self.model.embed(view.traj, view.valid, *context, context=output.context)
+            second = self.model.embed(view.traj, view.valid, *surroundings, context=output.context)
             if config.fdcl:
                 inputs["view"] = second
             if config.agta:
@@ -367,60 +367,6 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if missing:
         raise RuntimeError(f"{path} is not a SAIL checkpoint: it lacks {sorted(missing)}")
     return state
-
-
-def add_source_arguments(parser: argparse.ArgumentParser) -> None:
-    """The data-source flags shared by `train`, `evaluate` and `demo`."""
-    group = parser.add_argument_group("data")
-    group.add_argument("--source", choices=SOURCES, default="nuscenes")
-    group.add_argument("--dataroot", type=Path, help="nuScenes folder (tables and maps/)")
-    group.add_argument("--version", default="v1.0-mini")
-    group.add_argument("--train-split", default=None, help="default: mini_train / train")
-    group.add_argument(
-        "--eval-split", default=None, help="default: mini_val, val (trainval) or test (ETH/UCY)"
-    )
-    group.add_argument("--root", type=Path, help="ETH/UCY folder with eth/, hotel/, ...")
-    group.add_argument("--scene", default="eth", help="the left-out ETH/UCY scene")
-    group.add_argument("--max-neighbours", type=int, default=16)
-    group.add_argument(
-        "--baseline-fde",
-        type=Path,
-        help="per-sample minFDE of another model on the split this command reads, for y_e",
-    )
-
-
-def load_samples(args: argparse.Namespace, split: str) -> AgentSamples:
-    """The ``"train"`` or ``"eval"`` samples of the source the flags name."""
-    if args.source == "eth_ucy":
-        from .eth_ucy import EthUcySource
-
-        if args.root is None:
-            raise SystemExit("--source eth_ucy needs --root")
-        name = args.train_split if split == "train" else args.eval_split
-        name = name or ("train" if split == "train" else "test")
-        return EthUcySource(args.root, args.scene, name).samples(args.max_neighbours)
-    from .nuscenes_source import NuScenesSource
-
-    if args.dataroot is None:
-        raise SystemExit("--source nuscenes needs --dataroot")
-    mini = args.version.endswith("mini")
-    name = args.train_split if split == "train" else args.eval_split
-    name = name or {("train", True): "mini_train", ("train", False): "train"}.get(
-        (split, mini), "mini_val" if mini else "val"
-    )
-    source = NuScenesSource(args.dataroot, args.version, name, max_neighbours=args.max_neighbours)
-    return source.samples()
-
-
-def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
-    """The paper's model for the source: K = 25 on nuScenes, 20 on ETH/UCY."""
-    modes = args.modes or (25 if args.source == "nuscenes" else 20)
-    return SAILConfig(
-        num_modes=modes,
-        history_steps=samples.history.shape[1],
-        future_steps=samples.future.shape[1],
-        dim=args.dim,
-    )
 
 
 def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) -> Trainer:
