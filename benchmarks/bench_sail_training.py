@@ -10,7 +10,9 @@ attribute loss and the policy loss), backward, the optimizer step and the moment
 For each batch size, full SAIL (variant ``F``) and the plain predictor (variant ``0``: no
 attribute heads, no augmentation, no contrastive term) are timed alternately, medians of
 ``--repeats`` steps after warm-up; the line prints both throughputs and their ratio (how
-much the long-tail parts cost).
+much the long-tail parts cost). A last line times the second view's pass alone (forward and
+backward) with the first pass's neighbour tokens reused (`SAILPredictor.embed` with
+``context``, what the trainer does) against encoding every neighbour again.
 """
 
 from __future__ import annotations
@@ -101,6 +103,24 @@ def throughputs(data: object, batch_size: int, repeats: int) -> tuple[float, flo
     return batch_size / ours, batch_size / baseline
 
 
+def view_pass(data: object, batch_size: int, repeats: int) -> tuple[float, float]:
+    """Seconds of the view's embedding pass (forward and backward), reusing the original's
+    surroundings and re-encoding them, timed alternately."""
+    run = trainer(True, batch_size, data)
+    batch = run.train.samples.select(torch.arange(batch_size))
+    neighbours, neighbours_valid = batch.observed_neighbours
+    surroundings = (neighbours, neighbours_valid, batch.lanes)
+    history = batch.history + 0.1  # a shifted view
+
+    def embed(reuse: bool) -> None:
+        output = run.model(batch.history, batch.history_valid, *surroundings)
+        context = output.context if reuse else None
+        view = run.model.embed(history, batch.history_valid, *surroundings, context=context)
+        view.sum().backward()
+
+    return interleaved_medians(lambda: embed(True), lambda: embed(False), repeats=repeats)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--threads", type=int, default=2)
@@ -117,6 +137,14 @@ def main() -> None:
             f"{plain / full:.2f}",
             flush=True,
         )
+    size = args.batch_sizes[0]
+    reused, again = view_pass(data, size, args.repeats)
+    print(
+        f"online pass + view pass with backward, batch {size}: neighbour tokens reused "
+        f"{1e3 * reused:.1f} ms | encoded again {1e3 * again:.1f} ms | time ratio "
+        f"{again / reused:.2f}",
+        flush=True,
+    )
 
 
 if __name__ == "__main__":
