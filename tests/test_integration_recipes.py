@@ -12,7 +12,7 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
-from longtail_contrast import LongTailObjective, agent_indices
+from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "integrations.md"
 D, MAX_AGENTS, SCENES = 8, 6, 10
@@ -77,7 +77,8 @@ class ToyHiVT(nn.Module):
         self.local_encoder = LocalEncoder()
         self.decoder = nn.Linear(D, 60)
         run("hivt-init", {"self": self, "embed_dim": D, "LongTailObjective": LongTailObjective,
-                          "NUM_SEQUENCES": SCENES, "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+                          "OutputCapture": OutputCapture, "NUM_SEQUENCES": SCENES,
+                          "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
 
     def forward(self, data: TemporalData) -> torch.Tensor:
         cos, sin = torch.cos(data["rotate_angles"]), torch.sin(data["rotate_angles"])
@@ -145,6 +146,28 @@ def test_hivt_recipe_trains_and_keeps_its_assumptions() -> None:
     torch.testing.assert_close(out["embedding"], model.local_encoder(data=data))
     assert not torch.allclose(out["embedding"], model.local_encoder(data=out["view"]))
     assert ((out["ids"] >= 0) == out["valid"]).all()
+    survives_copies(model, lambda m: m.local_encoder(data=data), lambda out: out)
+
+
+def survives_copies(model: nn.Module, forward, embedding) -> None:
+    """After a step: deep copies and whole-model saves work, and each copy's capture records
+    the copy's own outputs, never the original's."""
+    import io
+
+    twin = copy.deepcopy(model)
+    buffer = io.BytesIO()
+    torch.save(model, buffer)
+    buffer.seek(0)
+    loaded = torch.load(buffer, weights_only=False)
+    held = model.capture.output
+    for other in (twin, loaded):
+        assert other.capture is not model.capture and other.capture.output is None
+        with torch.no_grad():
+            for parameter in other.parameters():
+                parameter.add_(1.0)
+        out = forward(other)
+        assert other.capture.output is out and model.capture.output is held
+        assert not torch.allclose(embedding(out), embedding(held))
 
 
 # ------------------------------------------------------------------------------ QCNet-like
@@ -178,7 +201,8 @@ class ToyQCNet(nn.Module):
         self.encoder = QCNetEncoder()
         self.decoder = nn.Linear(D, 12)
         run("qcnet-init", {"self": self, "hidden_dim": D, "LongTailObjective": LongTailObjective,
-                           "NUM_SCENARIOS": SCENES, "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+                           "OutputCapture": OutputCapture, "NUM_SCENARIOS": SCENES,
+                           "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
 
     def forward(self, data: HeteroData) -> torch.Tensor:
         scene_enc = self.encoder(data)
@@ -230,6 +254,7 @@ def test_qcnet_recipe_runs_with_all_agents_invalid_too() -> None:
     assert float(out["terms"]["amcl"].detach()) == 0.0
     out["loss"].backward()
     assert all(p.grad is not None for p in model.encoder.parameters())
+    survives_copies(model, lambda m: m.encoder(data), lambda out: out["x_a"])
 
 
 # ------------------------------------------------------------------------------ plain loop

@@ -256,3 +256,13 @@ def test_agent_indices_are_stable_and_skip_invalid_agents() -> None:
         agent_indices(batch_vector, scenes, 2)
     with pytest.raises(ValueError, match="batch must lie"):
         agent_indices(torch.tensor([0, 2]), scenes, 4)
+
+
+def test_the_bank_dtype_and_an_overflow_that_names_the_fix() -> None:
+    encoder, objective = make(efc_bank_dtype=torch.float16)
+    x, _, _ = batch()
+    objective(encoder(x), torch.arange(12))
+    assert objective.state_dict()["efc.bank"].dtype == torch.float16
+    assert objective.state_dict()["efc.bank"].shape == (64, D)
+    with pytest.raises(ValueError, match=r"got \[60, 71\]: size the objective from the data"):
+        objective(encoder(x), torch.arange(12) + 60)

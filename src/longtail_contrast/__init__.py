@@ -2,6 +2,7 @@
 
 from . import attributes, augment, distributed, metrics
 from .augment import AttributeGuidedAugmenter, AugmentedView, Strategy
+from .capture import OutputCapture
 from .clustering import EvolvingFeatureClustering
 from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
@@ -23,6 +24,7 @@ __all__ = [
     "LongTailObjective",
     "MomentumEncoder",
     "NegativeQueue",
+    "OutputCapture",
     "PseudoLabelBalancedSampler",
     "Strategy",
     "__version__",

@@ -90,6 +90,10 @@ class LongTailObjective(nn.Module):
         EFC's k-means backend (``"faiss"``, ``"torch"`` or ``"auto"``).
     efc_seed : int
         Seed of EFC's k-means++ initialisation.
+    efc_bank_dtype : torch.dtype
+        Of EFC's memory bank, ``num_samples × D`` values held on the device and saved in
+        every checkpoint (``torch.float16`` or ``torch.bfloat16`` halve it; k-means runs in
+        float32 either way).
     efc_normalize : bool
         Cluster the L2-normalised embeddings (the cosine geometry that AMCL and FDCL
         compare) instead of the raw ones (``False``, the paper's memory bank of encoded
@@ -134,6 +138,7 @@ class LongTailObjective(nn.Module):
         attribute_heads: bool | AttributeHeads = True,
         efc_backend: str = "faiss",
         efc_seed: int = 0,
+        efc_bank_dtype: torch.dtype = torch.float32,
         efc_normalize: bool = False,
         fdcl_during_warmup: bool = False,
         projection_dim: int | None = None,
@@ -177,6 +182,7 @@ class LongTailObjective(nn.Module):
             recluster_every,
             efc_backend,
             seed=efc_seed,
+            bank_dtype=efc_bank_dtype,
         )
         if isinstance(attribute_heads, AttributeHeads):
             self.attribute_head: AttributeHeads | None = attribute_heads
@@ -309,7 +315,13 @@ class LongTailObjective(nn.Module):
         if bool(mask.any()) and (
             int(indices[mask].min()) < 0 or int(indices[mask].max()) >= self.efc.num_samples
         ):
-            raise ValueError(f"indices of valid agents must lie in [0, {self.efc.num_samples})")
+            largest = int(indices[mask].max())
+            raise ValueError(
+                f"indices of valid agents must lie in [0, {self.efc.num_samples}), got "
+                f"[{int(indices[mask].min())}, {largest}]: size the objective from the data, "
+                "num_samples = (largest scene index + 1) * max_agents (e.g. HiVT's seq_id is "
+                "the CSV file number, so use max(seq_id) + 1 scenes)"
+            )
         for name, value in (("key", key), ("view", view)):
             if value is not None and (
                 not isinstance(value, Tensor) or value.shape != embedding.shape
