@@ -1,5 +1,6 @@
-"""LongTailCallback in a real Lightning Trainer: momentum steps, EFC's schedule, logging,
-and the objective's state in the checkpoint."""
+"""LongTailCallback in a real Lightning Trainer, of both packages (``lightning.pytorch`` and the
+standalone ``pytorch_lightning`` that HiVT and QCNet use): momentum steps, EFC's schedule,
+logging, and the objective's state in the checkpoint."""
 
 from __future__ import annotations
 
@@ -10,15 +11,31 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
-pl = pytest.importorskip("lightning.pytorch")
+pytest.importorskip("lightning.pytorch")
 
-from longtail_contrast import LongTailObjective  # noqa: E402
-from longtail_contrast.integrations.lightning import LongTailCallback  # noqa: E402
+from longtail_contrast import LongTailObjective
 
 D = 8
+PACKAGES = ("lightning.pytorch", "pytorch_lightning")
 
 
-class ToyPredictor(pl.LightningModule):
+def package(name: str) -> tuple[object, type]:
+    """The Lightning package ``name`` and the library's callback for it."""
+    pl = pytest.importorskip(name)
+    if name == "pytorch_lightning":
+        from longtail_contrast.integrations.pytorch_lightning import LongTailCallback
+    else:
+        from longtail_contrast.integrations.lightning import LongTailCallback
+    return pl, LongTailCallback
+
+
+def predictor_class(name: str) -> type:
+    """`ToyPredictor`'s behaviour on the ``LightningModule`` of package ``name``."""
+    pl, _ = package(name)
+    return type("ToyPredictor", (_Toy, pl.LightningModule), {})
+
+
+class _Toy:
     """An encoder of 4-step histories, a linear decoder of 6 future steps, and the objective."""
 
     def __init__(self, num_samples: int) -> None:
@@ -52,39 +69,47 @@ def loader(n: int = 96) -> DataLoader:
     return DataLoader(TensorDataset(track[:, :4], track[:, 4:], torch.arange(n)), batch_size=16)
 
 
-def trainer(tmp_path: Path, epochs: int = 2) -> pl.Trainer:
+ToyPredictor = predictor_class("lightning.pytorch")
+
+
+def trainer(tmp_path: Path, epochs: int = 2, name: str = "lightning.pytorch") -> object:
+    pl, callback = package(name)
     return pl.Trainer(
-        max_epochs=epochs, accelerator="cpu", devices=1, callbacks=[LongTailCallback()],
+        max_epochs=epochs, accelerator="cpu", devices=1, callbacks=[callback()],
         logger=False, enable_checkpointing=False, enable_progress_bar=False,
         enable_model_summary=False, default_root_dir=tmp_path,
     )  # fmt: skip
 
 
-def test_two_epochs_cluster_log_and_keep_the_state_in_the_checkpoint(tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", PACKAGES)
+def test_two_epochs_cluster_log_and_keep_the_state_in_the_checkpoint(
+    tmp_path: Path, name: str
+) -> None:
     torch.manual_seed(0)
-    model = ToyPredictor(96)
-    run = trainer(tmp_path)
+    model = predictor_class(name)(96)
+    run = trainer(tmp_path, name=name)
     run.fit(model, loader())
     objective = model.objective
     assert objective.efc.num_clusterings == 2  # after the warm-up epoch and the next one
     assert len(objective.efc.stability) == 1
     metrics = run.callback_metrics
-    for name in ("amcl", "fdcl", "loss", "momentum"):
-        assert torch.isfinite(metrics[f"longtail/{name}_step"]), name
-        assert torch.isfinite(metrics[f"longtail/{name}_epoch"]), name
+    for term in ("amcl", "fdcl", "loss", "momentum"):
+        assert torch.isfinite(metrics[f"longtail/{term}_step"]), term
+        assert torch.isfinite(metrics[f"longtail/{term}_epoch"]), term
     assert "longtail/ari" in metrics and "longtail/cluster_size_0" in metrics
     # the last of the 12 steps of 2 epochs used the schedule's end, m = m_f
     assert float(metrics["longtail/momentum_step"]) == pytest.approx(0.999)
     path = tmp_path / "model.ckpt"
     run.save_checkpoint(path)
-    restored = ToyPredictor(96)
+    restored = predictor_class(name)(96)
     restored.load_state_dict(torch.load(path, weights_only=False)["state_dict"])
-    for name, value in objective.state_dict().items():
-        torch.testing.assert_close(restored.objective.state_dict()[name], value, msg=name)
+    for key, value in objective.state_dict().items():
+        torch.testing.assert_close(restored.objective.state_dict()[key], value, msg=key)
 
 
-def test_the_callback_needs_an_objective(tmp_path: Path) -> None:
-    class NoObjective(ToyPredictor):
+@pytest.mark.parametrize("name", PACKAGES)
+def test_the_callback_needs_an_objective(tmp_path: Path, name: str) -> None:
+    class NoObjective(predictor_class(name)):
         def __init__(self) -> None:
             super().__init__(96)
             self.objective = None
@@ -94,4 +119,11 @@ def test_the_callback_needs_an_objective(tmp_path: Path) -> None:
             return (self.decoder(self.encoder(history.flatten(1))) - future.flatten(1)).abs().mean()
 
     with pytest.raises(TypeError, match="must be a LongTailObjective"):
-        trainer(tmp_path, 1).fit(NoObjective(), loader())
+        trainer(tmp_path, 1, name).fit(NoObjective(), loader())
+
+
+def test_a_trainer_refuses_the_other_packages_module(tmp_path: Path) -> None:
+    """Why there are two callbacks: a trainer takes only its own package's modules (HiVT and
+    QCNet subclass ``pytorch_lightning.LightningModule``)."""
+    with pytest.raises(TypeError, match="LightningModule"):
+        trainer(tmp_path, 1).fit(predictor_class("pytorch_lightning")(96), loader())
