@@ -1,6 +1,8 @@
-"""Long-tail attributes (SAIL §3.3), state categories, tail subsets and their normaliser."""
+"""Long-tail attributes (SAIL §3.3), state categories, tail subsets and their normaliser;
+`flat_attributes` computes them for flat, PyG-style agents."""
 
 from .categories import CategoryThresholds, StateCategory, state_category
+from .flat import constant_velocity, flat_attributes
 from .metrics import (
     StateComponents,
     collision_risk,
@@ -18,7 +20,9 @@ __all__ = [
     "StateCategory",
     "StateComponents",
     "collision_risk",
+    "constant_velocity",
     "finite_difference_velocity",
+    "flat_attributes",
     "prediction_error",
     "state_category",
     "state_complexity",
