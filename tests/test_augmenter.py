@@ -341,3 +341,12 @@ def test_bad_forward_input_raises_naming_the_argument() -> None:
         augmenter.policy_loss(view, torch.ones(4), entropy_weight=-1.0)
     with pytest.raises(TypeError, match="view"):
         augmenter.policy_loss(tuple(view), torch.ones(4))  # type: ignore[arg-type]
+
+
+def test_the_augmenter_moves_and_casts_like_any_module() -> None:
+    """Module.to / .double() call nn.Module._apply on every submodule (Lightning moves the
+    model to its device): the augmenter must not shadow it."""
+    augmenter = AttributeGuidedAugmenter()
+    moved = augmenter.to("cpu").double()
+    assert moved is augmenter
+    assert all(p.dtype == torch.float64 for p in augmenter.parameters())

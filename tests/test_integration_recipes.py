@@ -12,7 +12,15 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
-from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
+from longtail_contrast import (
+    AttributeGuidedAugmenter,
+    LongTailObjective,
+    OutputCapture,
+    agent_indices,
+)
+from longtail_contrast.attributes import AttributeNormalizer, flat_attributes
+from longtail_contrast.integrations.hivt import hivt_view
+from longtail_contrast.integrations.qcnet import qcnet_view
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "integrations.md"
 D, MAX_AGENTS, SCENES = 8, 6, 10
@@ -25,14 +33,31 @@ def recipes() -> dict[str, str]:
     return {name: code for name, code in found}
 
 
+# what the page's import block brings into scope
+IMPORTS = {
+    "AttributeGuidedAugmenter": AttributeGuidedAugmenter,
+    "AttributeNormalizer": AttributeNormalizer,
+    "LongTailObjective": LongTailObjective,
+    "OutputCapture": OutputCapture,
+    "agent_indices": agent_indices,
+    "flat_attributes": flat_attributes,
+    "hivt_view": hivt_view,
+    "qcnet_view": qcnet_view,
+    "torch": torch,
+}
+
+
 def run(name: str, namespace: dict[str, object]) -> dict[str, object]:
+    for imported, value in IMPORTS.items():
+        namespace.setdefault(imported, value)
     exec(compile(recipes()[name], f"docs/integrations.md:{name}", "exec"), namespace)
     return namespace
 
 
 def test_every_recipe_is_short_and_found() -> None:
     found = recipes()
-    wanted = {"lightning", "hivt-init", "hivt-step", "qcnet-init", "qcnet-step", "loop-setup"}
+    wanted = {"lightning", "hivt-init", "hivt-fit", "hivt-step", "qcnet-init", "qcnet-fit",
+              "qcnet-step", "loop-setup", "lightning-pl"}  # fmt: skip
     assert wanted | {"loop"} <= set(found)
     assert all(len(code.strip().splitlines()) <= 10 for code in found.values())
 
@@ -104,9 +129,14 @@ def hivt_batches(count: int = 4) -> list[tuple[TemporalData, torch.Tensor]]:
         n = int(agents.sum())
         padding = torch.rand(n, 50, generator=generator) < 0.1
         y = torch.randn(n, 30, 2, generator=generator)
+        positions = torch.randn(n, 1, 2, generator=generator) * 10 + torch.randn(
+            n, 1, 2, generator=generator
+        ) * torch.arange(50.0).view(1, -1, 1)
         data = TemporalData(
             x=torch.randn(n, 20, 2, generator=generator),
             y=y.clone(),
+            positions=positions * ~padding.unsqueeze(-1),
+            bos_mask=torch.zeros(n, 20, dtype=torch.bool),
             padding_mask=padding,
             batch=torch.repeat_interleave(torch.arange(3), agents),
             seq_id=torch.tensor([3 * b % SCENES, (3 * b + 1) % SCENES, (3 * b + 2) % SCENES]),
@@ -123,6 +153,8 @@ def test_hivt_recipe_trains_and_keeps_its_assumptions() -> None:
     model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
     batches = hivt_batches()
+    run("hivt-fit", {"model": model, "train_loader": [data for data, _ in batches]})
+    assert bool(model.normalizer.fitted)
     for epoch in range(2):
         for step, (data, y) in enumerate(batches):
             data = data.clone()
@@ -130,7 +162,7 @@ def test_hivt_recipe_trains_and_keeps_its_assumptions() -> None:
             # forward rotated data.y once, the recipe never again
             rotated = torch.bmm(y, data["rotate_mat"])
             torch.testing.assert_close(data.y, rotated)
-            assert set(out["terms"]) == {"amcl", "fdcl", "loss"}
+            assert set(out["terms"]) == {"attr", "amcl", "fdcl", "loss"}
             assert torch.isfinite(out["loss"])
             optimizer.zero_grad()
             out["loss"].backward()
@@ -226,6 +258,8 @@ def qcnet_batch(seed: int) -> HeteroData:
     return HeteroData(
         agent={
             "position": torch.randn(n, 16, 2, generator=generator) * valid[..., None],
+            "velocity": torch.randn(n, 16, 2, generator=generator),
+            "heading": torch.rand(n, 16, generator=generator) * 6,
             "valid_mask": valid,
             "predict_mask": valid.clone(),
             "target": torch.randn(n, 6, 2, generator=generator),
@@ -240,6 +274,7 @@ def test_qcnet_recipe_runs_with_all_agents_invalid_too() -> None:
     model = ToyQCNet()
     assert not model.objective.key_encoder.target._forward_hooks
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
+    run("qcnet-fit", {"model": model, "train_loader": [qcnet_batch(s) for s in range(4)]})
     for step in range(4):
         out = model.training_step(qcnet_batch(step), step)
         assert torch.isfinite(out["loss"])

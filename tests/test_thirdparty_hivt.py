@@ -61,10 +61,15 @@ def batches(loader: object) -> list:
     return list(loader)
 
 
+def fitted(model: torch.nn.Module, loader: object) -> torch.nn.Module:
+    run("hivt-fit", {"model": model, "train_loader": loader})
+    return model
+
+
 @pytest.fixture(scope="module")
-def model() -> torch.nn.Module:
+def model(loader: object) -> torch.nn.Module:
     torch.manual_seed(0)
-    return real.build(HIVT, HiVTWithSAIL)
+    return fitted(real.build(HIVT, HiVTWithSAIL), loader)
 
 
 def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batches: list) -> None:
@@ -76,11 +81,11 @@ def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batche
         for step, data in enumerate(batches):
             out = model.recipe_step(data.clone(), step)
             terms = out["terms"]
-            assert set(terms) == {"amcl", "fdcl", "loss"} and torch.isfinite(out["loss"])
+            assert set(terms) == {"attr", "amcl", "fdcl", "loss"} and torch.isfinite(out["loss"])
             # each term on its own reaches the encoder; FDCL waits for the first clustering
             clustered = model.objective.efc.num_clusterings > 0
             assert clustered or float(terms["fdcl"].detach()) == 0.0
-            for name in ("amcl", "fdcl") if clustered else ("amcl",):
+            for name in ("attr", "amcl", "fdcl") if clustered else ("attr", "amcl"):
                 grads = torch.autograd.grad(terms[name], encoder, retain_graph=True,
                                             allow_unused=True)  # fmt: skip
                 reached = sum(g is not None and bool(g.abs().sum() > 0) for g in grads)
@@ -117,7 +122,7 @@ def test_the_objective_survives_checkpoints_and_copies(
 def test_the_lightning_recipe_on_the_real_hivt(loader: object, tmp_path: Path) -> None:
     pl = pytest.importorskip("pytorch_lightning")
     torch.manual_seed(0)
-    model = real.build(HIVT, HiVTWithSAIL)
+    model = fitted(real.build(HIVT, HiVTWithSAIL), loader)
     model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
     options = {"accelerator": "cpu", "devices": 1, "logger": False, "enable_checkpointing": False,
                "enable_progress_bar": False, "enable_model_summary": False,
@@ -127,3 +132,20 @@ def test_the_lightning_recipe_on_the_real_hivt(loader: object, tmp_path: Path) -
     assert "pytorch_lightning" in recipes()["lightning-pl"]
     run("lightning-pl", namespace)
     assert model.objective.efc.num_clusterings == 2
+
+
+def test_the_view_of_the_unchanged_history_is_hivts_own_processing(batches: list) -> None:
+    from longtail_contrast import AugmentedView
+    from longtail_contrast.integrations.hivt import hivt_view
+
+    data = batches[0].clone()
+    seen = ~data["padding_mask"][:, :20]
+    zeros = torch.zeros(len(seen))
+    same = AugmentedView(data["positions"][:, :20] * seen.unsqueeze(-1), seen, zeros.long(),
+                         zeros, zeros, zeros)  # fmt: skip
+    view = hivt_view(data, same)
+    for field in ("x", "positions", "padding_mask", "bos_mask"):
+        torch.testing.assert_close(view[field], data[field], msg=field)
+    assert view is not data and view["x"] is not data["x"]
+    with pytest.raises(ValueError, match="view must hold"):
+        hivt_view(data, same._replace(traj=same.traj[:, :10], valid=same.valid[:, :10]))

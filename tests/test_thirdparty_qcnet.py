@@ -52,10 +52,15 @@ def loader() -> object:
     return real.loader(QCNET, BATCHES, SCENES_PER_BATCH)
 
 
+def fitted(model: torch.nn.Module, loader: object) -> torch.nn.Module:
+    run("qcnet-fit", {"model": model, "train_loader": loader})
+    return model
+
+
 @pytest.fixture(scope="module")
-def model() -> torch.nn.Module:
+def model(loader: object) -> torch.nn.Module:
     torch.manual_seed(0)
-    return QCNetWithSAIL(**real.HPARAMS)
+    return fitted(QCNetWithSAIL(**real.HPARAMS), loader)
 
 
 def test_every_term_trains_the_real_encoder(model: torch.nn.Module, loader: object) -> None:
@@ -67,10 +72,10 @@ def test_every_term_trains_the_real_encoder(model: torch.nn.Module, loader: obje
         for step, data in enumerate(loader):
             out = model.recipe_step(data, step)
             terms = out["terms"]
-            assert set(terms) == {"amcl", "fdcl", "loss"} and torch.isfinite(out["loss"])
+            assert set(terms) == {"attr", "amcl", "fdcl", "loss"} and torch.isfinite(out["loss"])
             clustered = model.objective.efc.num_clusterings > 0
             assert clustered or float(terms["fdcl"].detach()) == 0.0
-            for name in ("amcl", "fdcl") if clustered else ("amcl",):
+            for name in ("attr", "amcl", "fdcl") if clustered else ("attr", "amcl"):
                 grads = torch.autograd.grad(terms[name], encoder, retain_graph=True,
                                             allow_unused=True)  # fmt: skip
                 reached = sum(g is not None and bool(g.abs().sum() > 0) for g in grads)
@@ -109,7 +114,7 @@ def test_the_objective_survives_checkpoints_and_copies(
 def test_the_lightning_recipe_on_the_real_qcnet(loader: object, tmp_path: Path) -> None:
     pl = pytest.importorskip("pytorch_lightning")
     torch.manual_seed(0)
-    model = QCNetWithSAIL(**real.HPARAMS)
+    model = fitted(QCNetWithSAIL(**real.HPARAMS), loader)
     model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
     options = {"accelerator": "cpu", "devices": 1, "logger": False, "enable_checkpointing": False,
                "enable_progress_bar": False, "enable_model_summary": False,
@@ -118,3 +123,27 @@ def test_the_lightning_recipe_on_the_real_qcnet(loader: object, tmp_path: Path) 
                  "trainer_options": options}  # fmt: skip
     run("lightning-pl", namespace)
     assert model.objective.efc.num_clusterings == 2
+
+
+def test_the_view_keeps_qcnets_fields_consistent(loader: object) -> None:
+    from longtail_contrast import AugmentedView
+    from longtail_contrast.integrations.qcnet import qcnet_view
+
+    data = next(iter(loader))
+    agent, h = data["agent"], real.HISTORICAL
+    seen = agent["valid_mask"][:, :h]
+    zeros = torch.zeros(len(seen))
+    shifted = AugmentedView((agent["position"][:, :h, :2] + 1.5) * seen.unsqueeze(-1), seen,
+                            zeros.long(), zeros, zeros, zeros)  # fmt: skip
+    view = qcnet_view(data, shifted, historical_steps=h)["agent"]
+    torch.testing.assert_close(view["position"][:, :h, :2], shifted.traj)
+    torch.testing.assert_close(view["position"][:, h:], agent["position"][:, h:])  # the future
+    steps = view["valid_mask"][:, :h]
+    assert not bool(steps[:, 0].any()) and bool((steps[:, 1:] <= seen[:, 1:]).all())
+    # the synthetic tracks move at a constant velocity: a shifted history has the same one
+    both = steps[:, 1:]
+    velocity, original = view["velocity"][:, 1:h, :2][both], agent["velocity"][:, 1:h, :2][both]
+    torch.testing.assert_close(velocity, original, atol=1e-3, rtol=1e-4)
+    torch.testing.assert_close(view["heading"][:, 1:h][both], agent["heading"][:, 1:h][both],
+                               atol=1e-4, rtol=1e-4)  # fmt: skip
+    assert agent["position"].data_ptr() != view["position"].data_ptr()  # a copy

@@ -265,7 +265,7 @@ class AttributeGuidedAugmenter(nn.Module):
         )
         log_prob = log_probs.gather(1, strategy.unsqueeze(1)).squeeze(1) + log_density
         entropy = -(log_probs.exp() * log_probs).sum(dim=1)
-        out_traj, out_valid = self._apply(traj, valid, strategy, intensity, generator)
+        out_traj, out_valid = self._augment(traj, valid, strategy, intensity, generator)
         return AugmentedView(out_traj, out_valid, strategy, intensity, log_prob, entropy)
 
     def policy_loss(
@@ -362,7 +362,7 @@ class AttributeGuidedAugmenter(nn.Module):
                 f"attributes must be (N, {self.num_attributes}), got {tuple(attributes.shape)}"
             )
 
-    def _apply(
+    def _augment(
         self,
         traj: Tensor,
         valid: Tensor,
