@@ -19,7 +19,7 @@ from longtail_contrast import (
     agent_indices,
 )
 from longtail_contrast.attributes import AttributeNormalizer, flat_attributes
-from longtail_contrast.integrations.hivt import hivt_view
+from longtail_contrast.integrations.hivt import FusedDecoder, hivt_view
 from longtail_contrast.integrations.qcnet import qcnet_view
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "integrations.md"
@@ -37,6 +37,7 @@ def recipes() -> dict[str, str]:
 IMPORTS = {
     "AttributeGuidedAugmenter": AttributeGuidedAugmenter,
     "AttributeNormalizer": AttributeNormalizer,
+    "FusedDecoder": FusedDecoder,
     "LongTailObjective": LongTailObjective,
     "OutputCapture": OutputCapture,
     "agent_indices": agent_indices,
@@ -92,15 +93,28 @@ class LocalEncoder(nn.Module):
         return self.mlp(x.flatten(1))
 
 
+class MLPDecoder(nn.Module):
+    """HiVT's decoder signature: ``(local_embed (N, D), global_embed (F, N, D))`` → modes."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.out = nn.Linear(D, 60)
+
+    def forward(self, local_embed: torch.Tensor, global_embed: torch.Tensor) -> torch.Tensor:
+        return self.out(global_embed + local_embed)  # (F, N, 60)
+
+
 class ToyHiVT(nn.Module):
-    """HiVT's structure: forward rotates ``data.y`` in place, then local encoder → decoder."""
+    """HiVT's structure: forward rotates ``data.y`` in place, then local encoder → global
+    mode features ``(F, N, D)`` → decoder."""
 
     historical_steps = 20
 
     def __init__(self) -> None:
         super().__init__()
         self.local_encoder = LocalEncoder()
-        self.decoder = nn.Linear(D, 60)
+        self.modes = nn.Parameter(torch.randn(3, 1, D))
+        self.decoder = MLPDecoder()
         run("hivt-init", {"self": self, "embed_dim": D, "LongTailObjective": LongTailObjective,
                           "OutputCapture": OutputCapture, "NUM_SEQUENCES": SCENES,
                           "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
@@ -110,7 +124,9 @@ class ToyHiVT(nn.Module):
         rotate = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)
         data.y = torch.bmm(data.y, rotate)
         data["rotate_mat"] = rotate
-        return self.decoder(self.local_encoder(data=data)).view(-1, 30, 2)
+        local_embed = self.local_encoder(data=data)
+        y_hat = self.decoder(local_embed=local_embed, global_embed=self.modes + local_embed)
+        return y_hat.mean(dim=0).view(-1, 30, 2)
 
     def training_step(self, data: TemporalData, batch_idx: int) -> dict[str, object]:
         y_hat = self(data)
@@ -337,3 +353,9 @@ def test_the_lightning_recipe(tmp_path: Path) -> None:
                  "trainer_options": options}  # fmt: skip
     run("lightning", namespace)
     assert model.objective.efc.num_clusterings == 2
+
+
+def test_gated_fusion_needs_attribute_heads() -> None:
+    objective = LongTailObjective(nn.Linear(2, D), D, 10, attribute_heads=False)
+    with pytest.raises(ValueError, match="gated fusion needs"):
+        FusedDecoder(MLPDecoder(), objective)

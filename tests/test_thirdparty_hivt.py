@@ -97,6 +97,14 @@ def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batche
         model.objective.on_epoch_end(epoch + 1)
     assert model.objective.efc.num_clusterings == 2
     assert len(model.objective.amcl.queue) > 0
+    # gated fusion: HiVT's own loss reaches the heads the decoder reads, whose predictions
+    # are the ones L_attr supervised
+    data = batches[0].clone()
+    task = HIVT.HiVT.training_step(model, data, 0)
+    heads = list(model.objective.attribute_head.parameters())
+    grads = torch.autograd.grad(task, heads, allow_unused=True)
+    assert sum(g is not None and bool(g.abs().sum() > 0) for g in grads) > len(heads) // 2
+    assert model.fusion.output.values.shape == (data.num_nodes, 3)
 
 
 def test_the_objective_survives_checkpoints_and_copies(
@@ -114,6 +122,7 @@ def test_the_objective_survives_checkpoints_and_copies(
     loaded = torch.load(buffer, weights_only=False)
     for other in (twin, loaded):
         assert other.capture is not model.capture and other.capture.output is None
+        assert other.decoder.fuse.__self__ is other.objective  # fuses with its own heads
         out = other.recipe_step(batches[1].clone(), 1)
         assert torch.isfinite(out["loss"]) and other.capture.output is not None
     assert model.capture.output is not twin.capture.output

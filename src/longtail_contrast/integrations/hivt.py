@@ -1,14 +1,17 @@
-"""The augmenter's view of HiVT's real input (no import of HiVT: its field conventions only)."""
+"""HiVT adapters (no import of HiVT: its field conventions only): the augmenter's view of its
+real input and its decoder behind the attribute heads' gated fusion."""
 
 from __future__ import annotations
 
 from typing import Any
 
 import torch
+from torch import Tensor, nn
 
 from ..augment import AugmentedView
+from ..objective import LongTailObjective
 
-__all__ = ["hivt_view"]
+__all__ = ["FusedDecoder", "hivt_view"]
 
 
 def hivt_view(data: Any, view: AugmentedView, *, historical_steps: int = 20) -> Any:
@@ -61,3 +64,34 @@ def hivt_view(data: Any, view: AugmentedView, *, historical_steps: int = 20) -> 
         positions, padding_mask, bos_mask, x,
     )  # fmt: skip
     return copy
+
+
+class FusedDecoder(nn.Module):
+    r"""HiVT's decoder behind ADP's gated fusion: the mode features pass through the
+    objective's attribute heads (`LongTailObjective.fuse`) before HiVT decodes them.
+
+    HiVT's ``MLPDecoder(local_embed, global_embed)`` gets $F_{fused}$ instead of its
+    ``global_embed`` ``(F, N, D)`` (the $F$ modes' features); HiVT's ``forward`` is unchanged.
+    The heads' attribute predictions of the last call are ``attribute_head``'s output (keep
+    them with an `OutputCapture` on it, for the objective's ``attribute_values=``).
+
+    Parameters
+    ----------
+    decoder : nn.Module
+        HiVT's ``self.decoder``.
+    objective : LongTailObjective
+        The predictor's objective (a submodule of the predictor; referenced here, not
+        registered twice).
+    """
+
+    def __init__(self, decoder: nn.Module, objective: LongTailObjective) -> None:
+        super().__init__()
+        if objective.attribute_head is None:
+            raise ValueError("gated fusion needs an objective with attribute heads")
+        self.decoder = decoder
+        self.__dict__["fuse"] = objective.fuse  # a bound method: copies follow the objective
+
+    def forward(self, local_embed: Tensor, global_embed: Tensor) -> Any:
+        """``local_embed (N, D)``, ``global_embed (F, N, D)`` → HiVT's decoder output."""
+        fused = self.fuse(global_embed.transpose(0, 1)).fused.transpose(0, 1)
+        return self.decoder(local_embed=local_embed, global_embed=fused)
