@@ -12,11 +12,12 @@ import torch
 
 pytest.importorskip("nuscenes")
 
+from examples.sail.checkpoints import CHECKPOINT
 from examples.sail.data import to_frame
 from examples.sail.evaluate import evaluate_run
 from examples.sail.nuscenes_schema import ensure_database
 from examples.sail.nuscenes_source import NuScenesSource, quaternion_yaw
-from examples.sail.train import CHECKPOINT, TrainConfig, Trainer, prepare
+from examples.sail.train import TrainConfig, Trainer, prepare
 from examples.sail.train import main as train_main
 
 TINY = {"scene_seconds": 10.0, "vehicles_per_scene": 6}

@@ -266,3 +266,20 @@ def test_the_bank_dtype_and_an_overflow_that_names_the_fix() -> None:
     assert objective.state_dict()["efc.bank"].shape == (64, D)
     with pytest.raises(ValueError, match=r"got \[60, 71\]: size the objective from the data"):
         objective(encoder(x), torch.arange(12) + 60)
+
+
+def test_fdcl_can_take_its_second_view_from_the_key() -> None:
+    encoder, objective = make(fdcl_view="key", fdcl_during_warmup=True)
+    x, x_view, _ = batch()
+    ids = torch.arange(12)
+    embedding, key = encoder(x), objective.key(x_view)
+    terms = objective(embedding, ids, key=key)
+    expected = 0.1 * FDCLLoss()(torch.stack([embedding, key], 1), torch.full((12,), -1))
+    torch.testing.assert_close(terms["fdcl"], expected)
+    assert not key.requires_grad  # FDCL's gradient reaches the encoder through z only
+    terms["fdcl"].backward()
+    assert all(float(p.grad.abs().sum()) > 0 for p in encoder.parameters())
+    with pytest.raises(ValueError, match="pass no view"):
+        objective(encoder(x), ids, key=key, view=encoder(x_view))
+    with pytest.raises(ValueError, match="fdcl_view"):
+        make(fdcl_view="momentum")

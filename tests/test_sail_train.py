@@ -8,16 +8,11 @@ from pathlib import Path
 import pytest
 import torch
 
+from examples.sail.checkpoints import load_checkpoint, save_checkpoint
 from examples.sail.eth_ucy import read_windows
 from examples.sail.evaluate import predict
 from examples.sail.model import SAILConfig
-from examples.sail.train import (
-    TrainConfig,
-    Trainer,
-    load_checkpoint,
-    prepare,
-    save_checkpoint,
-)
+from examples.sail.train import TrainConfig, Trainer, prepare
 
 
 def tiny_split(folder: Path) -> Path:
@@ -195,3 +190,20 @@ def test_the_trainer_is_built_on_the_objective(tmp_path: Path) -> None:
     resumed.load_state_dict(load_checkpoint(path))
     for name, value in objective.state_dict().items():
         assert torch.equal(value, resumed.objective.state_dict()[name]), name
+
+
+def test_fdcl_on_the_key_makes_no_second_online_pass(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
+    options = config()
+    options.fdcl_view, options.fdcl_during_warmup = "key", True
+    trainer = Trainer(options, data)
+
+    def no_second_pass(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the online view pass ran")
+
+    trainer.model.embed = no_second_pass
+    terms = trainer.train_epoch()
+    assert {"amcl", "fdcl", "policy"} <= set(terms) and terms["fdcl"] > 0
+    options.amcl = False
+    with pytest.raises(ValueError, match="needs both on"):
+        Trainer(options, data)

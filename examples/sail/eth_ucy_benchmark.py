@@ -17,7 +17,8 @@ without any of their losses); ``cv1`` constant velocity; ``cv20`` sampled consta
 (the last velocity turned by an angle drawn from N(0, 25°), 20 samples; Schöller et al. 2020).
 The options of `LongTailObjective` are variants too, each ``F`` with one option changed:
 ``Fw`` FDCL during the warm-up as well, ``Fn`` EFC on L2-normalised embeddings, ``Fp`` a
-projection head (hidden width 64) before AMCL and FDCL; ``--variants`` names them (the default
+projection head (hidden width 64) before AMCL and FDCL, ``Fk`` FDCL on the momentum key
+(no second online pass); ``--variants`` names them (the default
 is the Table 8 set). Every run also keeps its per-window errors on the validation subset, from
 which `selection` chooses among the options.
 

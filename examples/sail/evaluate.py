@@ -23,10 +23,11 @@ from tqdm import tqdm
 from longtail_contrast.metrics import min_ade, min_fde
 
 from .baselines import constant_velocity, load_fde
+from .checkpoints import CHECKPOINT, load_checkpoint
 from .model import SAILPredictor
 from .report import RunPredictions, write_report
 from .sources import load_samples
-from .train import CHECKPOINT, PARTS, Prepared, TrainConfig, load_checkpoint, prepare
+from .train import PARTS, Prepared, TrainConfig, prepare
 
 __all__ = ["baseline_run", "evaluate_run", "model_run", "predict", "sample_errors"]
 

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -51,13 +50,13 @@ from longtail_contrast import AttributeGuidedAugmenter, LongTailObjective
 from longtail_contrast.attributes import AttributeNormalizer
 
 from .baselines import load_fde
+from .checkpoints import CHECKPOINT, load_checkpoint, save_checkpoint
 from .data import AgentSamples, LongTailAttributes, long_tail_attributes
 from .losses import best_mode, task_loss
 from .model import SAILConfig, SAILPredictor
 from .scorer import ModeInputs
 from .sources import add_source_arguments, load_samples, model_config
 
-CHECKPOINT = "checkpoint.pt"
 PARTS = ("agta", "adp", "amcl", "efc", "fdcl")
 
 
@@ -74,8 +73,10 @@ class TrainConfig:
     modes after the last epoch (0: the scorer keeps what joint training gave it). They cost a
     forward pass over the training samples, whose scorer inputs are held in memory
     (``N × (D + K D + 2 T_h + 2 K T_f)`` floats), and steps of the small scorer only.
-    ``fdcl_during_warmup``, ``efc_normalize`` and ``projection_dim`` are the options of
-    `LongTailObjective` of the same names (their defaults are the paper's reading).
+    ``fdcl_during_warmup``, ``fdcl_view``, ``efc_normalize`` and ``projection_dim`` are the
+    options of `LongTailObjective` of the same names (their defaults are the paper's reading);
+    with ``fdcl_view="key"`` the step makes no second online pass, and the augmenter's reward
+    is the distance to the momentum embedding of the view.
     """
 
     epochs: int = 120
@@ -100,6 +101,7 @@ class TrainConfig:
     samples_per_epoch: int | None = None
     mode_refit_epochs: int = 16
     fdcl_during_warmup: bool = False
+    fdcl_view: str = "online"
     efc_normalize: bool = False
     projection_dim: int | None = None
     model: SAILConfig = field(default_factory=SAILConfig)
@@ -162,6 +164,8 @@ class Trainer:
     """The training state of one run; `state_dict` holds all of it."""
 
     def __init__(self, config: TrainConfig, train: Prepared) -> None:
+        if config.fdcl_view == "key" and not (config.amcl and config.fdcl):
+            raise ValueError("fdcl_view='key' is FDCL on AMCL's momentum key: it needs both on")
         self.config = config
         self.train = train
         torch.manual_seed(config.seed)
@@ -188,6 +192,7 @@ class Trainer:
             efc_seed=config.seed,
             efc_normalize=config.efc_normalize,
             fdcl_during_warmup=config.fdcl_during_warmup,
+            fdcl_view=config.fdcl_view,
             projection_dim=config.projection_dim,
         )
         parameters = list(self.model.parameters()) + list(self.augmenter.parameters())
@@ -328,10 +333,15 @@ class Trainer:
             # the views need only the embedding: no decoding of their modes
             if config.amcl:
                 inputs["key"] = self.objective.key(view.traj, view.valid, *surroundings)
-            # the view changes only the history: the surroundings' tokens are the original's
-            second = self.model.embed(view.traj, view.valid, *surroundings, context=output.context)
-            if config.fdcl:
-                inputs["view"] = second
+            if config.fdcl_view == "key":
+                second = inputs["key"]  # FDCL's second view: no second online pass
+            else:
+                # the view changes only the history: the surroundings' tokens are the original's
+                second = self.model.embed(
+                    view.traj, view.valid, *surroundings, context=output.context
+                )
+                if config.fdcl:
+                    inputs["view"] = second
             if config.agta:
                 # a view far from the original in embedding space is a harder, more useful view
                 distance = 1 - torch.cosine_similarity(output.embedding, second, dim=1).detach()
@@ -342,31 +352,6 @@ class Trainer:
         if policy is not None:
             loss, terms["policy"] = loss + policy, policy
         return loss, terms
-
-
-def save_checkpoint(trainer: Trainer, folder: Path) -> Path:
-    """Write the checkpoint atomically: a temporary file, flushed to disk, then a rename."""
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / CHECKPOINT
-    temporary = folder / f".{CHECKPOINT}.tmp"
-    with open(temporary, "wb") as file:
-        torch.save(trainer.state_dict(), file)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(temporary, path)
-    return path
-
-
-def load_checkpoint(path: Path) -> dict[str, Any]:
-    """A checkpoint written by `save_checkpoint`; a damaged file raises `RuntimeError`."""
-    try:
-        state = torch.load(path, weights_only=False)
-    except Exception as error:  # torch raises several types for a truncated zip
-        raise RuntimeError(f"{path} is not a readable checkpoint ({error})") from error
-    missing = {"config", "epoch", "model", "optimizer"} - set(state)
-    if missing:
-        raise RuntimeError(f"{path} is not a SAIL checkpoint: it lacks {sorted(missing)}")
-    return state
 
 
 def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) -> Trainer:
@@ -438,6 +423,12 @@ def build_parser(description: str) -> argparse.ArgumentParser:
         help="FDCL from the first step (default, the paper: only after the first clustering)",
     )
     group.add_argument(
+        "--fdcl-view",
+        choices=("online", "key"),
+        default="online",
+        help="FDCL's second view: a second online pass (the paper) or the momentum key",
+    )
+    group.add_argument(
         "--efc-normalize", action="store_true", help="EFC clusters L2-normalised embeddings"
     )
     group.add_argument(
@@ -471,6 +462,7 @@ def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainCo
         samples_per_epoch=args.samples_per_epoch,
         mode_refit_epochs=args.mode_refit_epochs,
         fdcl_during_warmup=args.fdcl_during_warmup,
+        fdcl_view=args.fdcl_view,
         efc_normalize=args.efc_normalize,
         projection_dim=args.projection_dim,
         model=model_config(args, samples),

@@ -14,7 +14,7 @@ from .train import TrainConfig
 __all__ = ["OPTIONS", "SETTINGS", "TABLE8", "TRAINED", "with_variant"]
 
 TABLE8 = ("0", "F", "A", "B", "C", "D", "E", "H")
-OPTIONS = ("Fw", "Fn", "Fp")
+OPTIONS = ("Fw", "Fn", "Fp", "Fk")
 TRAINED = (*TABLE8, *OPTIONS)
 EVERY_PART_OFF = {"agta": False, "adp": False, "amcl": False, "efc": False, "fdcl": False}
 SETTINGS: dict[str, dict[str, object]] = {
@@ -29,6 +29,7 @@ SETTINGS: dict[str, dict[str, object]] = {
     "Fw": {"fdcl_during_warmup": True},
     "Fn": {"efc_normalize": True},
     "Fp": {"projection_dim": 64},
+    "Fk": {"fdcl_view": "key"},
 }
 
 

@@ -35,6 +35,7 @@ from .momentum import CosineMomentumSchedule, MomentumEncoder
 __all__ = ["LongTailObjective", "agent_indices"]
 
 REDUCTIONS = ("mean", "sum")
+FDCL_VIEWS = ("online", "key")
 
 
 class LongTailObjective(nn.Module):
@@ -102,6 +103,10 @@ class LongTailObjective(nn.Module):
         ``False`` (the paper: the warm-up trains AMCL alone): $L_{fdcl}$ is a connected
         zero until EFC's first clustering. ``True``: FDCL from the first step, where each
         agent's only positive before the first clustering is its other view.
+    fdcl_view : {"online", "key"}
+        Where FDCL's second view comes from: ``"online"`` (the paper: a second online pass,
+        ``view=``) or ``"key"``: the momentum copy's embedding that AMCL reads (``key=``), so
+        that a step needs one online pass fewer (no gradient flows through the key).
     projection_dim : int, optional
         Hidden width of a projection head $g$ (Linear–ReLU–Linear to $D$, as SimCLR and MoCo
         v2) between the embedding and the contrastive terms: AMCL compares $g(z)$ with the
@@ -141,6 +146,7 @@ class LongTailObjective(nn.Module):
         efc_bank_dtype: torch.dtype = torch.float32,
         efc_normalize: bool = False,
         fdcl_during_warmup: bool = False,
+        fdcl_view: str = "online",
         projection_dim: int | None = None,
         reduction: str = "mean",
     ) -> None:
@@ -162,6 +168,7 @@ class LongTailObjective(nn.Module):
         self.reduction = check_choice("reduction", reduction, REDUCTIONS)
         self.efc_normalize = bool(efc_normalize)
         self.fdcl_during_warmup = bool(fdcl_during_warmup)
+        self.fdcl_view = check_choice("fdcl_view", fdcl_view, FDCL_VIEWS)
         base, final = momentum
         schedule = CosineMomentumSchedule(base, final, epochs)
         self.key_encoder = MomentumEncoder(encoder, schedule)
@@ -266,17 +273,19 @@ class LongTailObjective(nn.Module):
                 values, attributes, mask, reduction=self.reduction
             )
         query = embedding if self.projection is None else self.projection(embedding)
+        if key is not None and self.key_projection is not None:
+            key = self.key_projection(key)
         if key is not None:
-            if self.key_projection is not None:
-                key = self.key_projection(key)
             terms["amcl"] = lambda_amcl * self.amcl(query, key, indices=indices, mask=mask)
-        if view is not None:
+        second = view if self.fdcl_view == "online" else key
+        if second is not None:
             if self.fdcl_during_warmup or self.efc.num_clusterings > 0:
-                projected = view if self.projection is None else self.projection(view)
-                pair = torch.stack([query, projected], dim=1)
+                if second is view and self.projection is not None:
+                    second = self.projection(view)
+                pair = torch.stack([query, second], dim=1)
                 terms["fdcl"] = lambda_fdcl * self.fdcl(pair, self.efc.labels(indices), mask=mask)
             else:  # the warm-up trains AMCL alone
-                terms["fdcl"] = (view * 0).sum()
+                terms["fdcl"] = (second * 0).sum()
         if self.training:  # on every rank, even one without a valid agent (a collective)
             stored = embedding.detach()[mask]
             if self.efc_normalize:
@@ -332,6 +341,8 @@ class LongTailObjective(nn.Module):
                 )
         if attributes is not None and self.attribute_head is None:
             raise ValueError("attributes given, but the objective has no attribute heads")
+        if view is not None and self.fdcl_view == "key":
+            raise ValueError("fdcl_view='key' takes FDCL's second view from key: pass no view")
         if attribute_values is not None:
             if attributes is None:
                 raise ValueError("attribute_values given without the attributes they predict")
