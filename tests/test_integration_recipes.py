@@ -57,8 +57,8 @@ def run(name: str, namespace: dict[str, object]) -> dict[str, object]:
 
 def test_every_recipe_is_short_and_found() -> None:
     found = recipes()
-    wanted = {"lightning", "hivt-init", "hivt-fit", "hivt-step", "qcnet-init", "qcnet-fit",
-              "qcnet-step", "loop-setup", "lightning-pl"}  # fmt: skip
+    wanted = {"lightning", "hivt-size", "hivt-init", "hivt-fit", "hivt-step", "qcnet-init",
+              "qcnet-fit", "qcnet-step", "loop-setup", "lightning-pl"}  # fmt: skip
     assert wanted | {"loop"} <= set(found)
     assert all(len(code.strip().splitlines()) <= 10 for code in found.values())
 

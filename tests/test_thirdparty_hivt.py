@@ -61,6 +61,12 @@ def batches(loader: object) -> list:
     return list(loader)
 
 
+def test_the_index_space_is_sized_from_the_data(loader: object) -> None:
+    sized = run("hivt-size", {"train_loader": loader})
+    assert sized["NUM_SEQUENCES"] == NUM_SEQUENCES
+    assert sized["MAX_AGENTS"] <= MAX_AGENTS
+
+
 def fitted(model: torch.nn.Module, loader: object) -> torch.nn.Module:
     run("hivt-fit", {"model": model, "train_loader": loader})
     return model
