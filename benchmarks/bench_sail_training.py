@@ -10,7 +10,8 @@ attribute loss and the policy loss), backward, the optimizer step and the moment
 For each batch size, full SAIL (variant ``F``) and the plain predictor (variant ``0``: no
 attribute heads, no augmentation, no contrastive term) are timed alternately, medians of
 ``--repeats`` steps after warm-up; the line prints both throughputs and their ratio (how
-much the long-tail parts cost). A last line times the second view's pass alone (forward and
+much the long-tail parts cost), and again with FDCL on the momentum key (``fdcl_view="key"``:
+no second online pass). A last line times the second view's pass alone (forward and
 backward) with the first pass's neighbour tokens reused (`SAILPredictor.embed` with
 ``context``, what the trainer does) against encoding every neighbour again.
 """
@@ -62,12 +63,13 @@ def pedestrians(n: int, seed: int) -> AgentSamples:
     )
 
 
-def trainer(full: bool, batch_size: int, data: object) -> Trainer:
+def trainer(full: bool, batch_size: int, data: object, fdcl_view: str = "online") -> Trainer:
     config = TrainConfig(
         epochs=8,
         batch_size=batch_size,
         max_simplify=0.2,
         max_shift=0.3,
+        fdcl_view=fdcl_view if full else "online",
         model=SAILConfig(num_modes=MODES, history_steps=HISTORY, future_steps=FUTURE,
                          use_attribute_heads=full),
         **{part: full for part in PARTS},
@@ -85,9 +87,12 @@ def step(run: Trainer, indices: torch.Tensor) -> None:
     run.objective.step(0.5)
 
 
-def throughputs(data: object, batch_size: int, repeats: int) -> tuple[float, float]:
+def throughputs(
+    data: object, batch_size: int, repeats: int, fdcl_view: str = "online"
+) -> tuple[float, float]:
     """Samples per second of full SAIL and of the plain predictor, timed alternately."""
-    full, plain = trainer(True, batch_size, data), trainer(False, batch_size, data)
+    full = trainer(True, batch_size, data, fdcl_view)
+    plain = trainer(False, batch_size, data)
     # pseudo-labels for FDCL, as after the warm-up
     efc = full.objective.efc
     efc.update(torch.randn(len(data), full.config.model.dim), torch.arange(len(data)))
@@ -130,13 +135,14 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     data = prepare(pedestrians(2048, seed=0))
     for batch_size in args.batch_sizes:
-        full, plain = throughputs(data, batch_size, args.repeats)
-        print(
-            f"SAIL training step, batch {batch_size} ({args.threads} threads): full SAIL "
-            f"{full:.0f} samples/s | plain predictor {plain:.0f} samples/s | time ratio "
-            f"{plain / full:.2f}",
-            flush=True,
-        )
+        for fdcl_view, label in (("online", "full SAIL"), ("key", "full SAIL, FDCL on the key")):
+            full, plain = throughputs(data, batch_size, args.repeats, fdcl_view)
+            print(
+                f"SAIL training step, batch {batch_size} ({args.threads} threads): {label} "
+                f"{full:.0f} samples/s | plain predictor {plain:.0f} samples/s | time ratio "
+                f"{plain / full:.2f}",
+                flush=True,
+            )
     size = args.batch_sizes[0]
     reused, again = view_pass(data, size, args.repeats)
     print(
