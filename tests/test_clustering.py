@@ -736,3 +736,11 @@ def test_resuming_from_a_checkpoint_matches_never_stopping(backend: str) -> None
     assert torch.equal(resumed.centroids, uninterrupted.centroids)
     assert resumed.stability == uninterrupted.stability
     assert_same_state(cloned_state(resumed), cloned_state(uninterrupted))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_the_first_clustering_numbers_clusters_by_decreasing_size(backend: str) -> None:
+    features, _, _ = make_blobs((40, 300, 10, 120), dim=4, seed=3)
+    efc = clustered(features, backend=backend, num_clusters=4)
+    sizes = efc.cluster_sizes.tolist()
+    assert sizes == sorted(sizes, reverse=True) == [300, 120, 40, 10]

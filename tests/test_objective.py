@@ -283,3 +283,20 @@ def test_fdcl_can_take_its_second_view_from_the_key() -> None:
         objective(encoder(x), ids, key=key, view=encoder(x_view))
     with pytest.raises(ValueError, match="fdcl_view"):
         make(fdcl_view="momentum")
+
+
+def test_the_default_weights_are_the_papers() -> None:
+    encoder = nn.Linear(5, D)
+    objective = LongTailObjective(encoder, D, 64, efc_backend="torch", fdcl_during_warmup=True,
+                                  queue_size=32, num_negatives=8)  # fmt: skip
+    assert objective.lambdas == (1.0, 1.0, 0.1)
+    x, x_view, attributes = batch()
+    ids = torch.arange(12)
+    embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
+    expected_amcl = AMCLLoss(D, 32, 8)(embedding, key, indices=ids)
+    values = objective.attribute_head(embedding.unsqueeze(1)).values
+    pair = torch.stack([embedding, view], 1)
+    terms = objective(embedding, ids, key=key, view=view, attributes=attributes)
+    torch.testing.assert_close(terms["attr"], attribute_loss(values, attributes))
+    torch.testing.assert_close(terms["amcl"], expected_amcl)
+    torch.testing.assert_close(terms["fdcl"], 0.1 * FDCLLoss()(pair, torch.full((12,), -1)))
