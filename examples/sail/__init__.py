@@ -1,1 +1,2 @@
-"""The reference SAIL predictor: data sources, model and entry points (work in progress)."""
+"""The reference SAIL predictor: data sources, model, training, evaluation, report and the
+studies (ETH/UCY, the generated world)."""

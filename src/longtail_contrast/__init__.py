@@ -1,5 +1,7 @@
 """longtail_contrast: long-tail trajectory prediction components from the SAIL paper."""
 
+from importlib import metadata
+
 from . import attributes, augment, distributed, metrics
 from .augment import AttributeGuidedAugmenter, AugmentedView, Strategy
 from .capture import OutputCapture
@@ -10,7 +12,10 @@ from .momentum import CosineMomentumSchedule, MomentumEncoder
 from .objective import LongTailObjective, agent_indices
 from .samplers import PseudoLabelBalancedSampler
 
-__version__ = "0.1.0"
+try:  # one place for the version: pyproject.toml
+    __version__ = metadata.version("longtail-contrast")
+except metadata.PackageNotFoundError:  # a source tree that is not installed
+    __version__ = "0+unknown"
 
 __all__ = [
     "AMCLLoss",
