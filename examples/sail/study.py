@@ -124,7 +124,13 @@ def study_markdown(rows: list[dict[str, object]]) -> str:
             f"### {dataset}, ranking `{ranking}`",
             "",
             f"minFDE (m) and its change against variant 0 of the same seed (%, negative is "
-            f"better, 95 % paired bootstrap interval). Windows: {sizes}.",
+            f"better, 95 % paired bootstrap interval). Windows: {sizes}."
+            + (
+                " A one-seed interval holds the windows' sampling only, not the spread between "
+                "seeds."
+                if any(r["n_seeds"] == 1 for r in block if r["variant"] != "0")
+                else ""
+            ),
             "",
             "| Variant | Seeds | " + " | ".join(subsets) + " |",
             "| --- | --- | " + " | ".join("---" for _ in subsets) + " |",
