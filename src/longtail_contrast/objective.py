@@ -48,10 +48,10 @@ class LongTailObjective(nn.Module):
       $(\hat y_e, \hat y_r, \hat y_s)$, supervised by `attribute_loss`;
     * $L_{amcl}$ (with ``key``): `AMCLLoss` of $z$ against the momentum encoder's embedding
       of the positive view (`key`) and the queue of past keys;
-    * $L_{fdcl}$ (with ``view``): `FDCLLoss` of the two online views $(z, z')$ under EFC's
-      pseudo-labels of ``indices`` (``-1``, i.e. only the other view, before the first
-      clustering; by default, as the paper's warm-up trains AMCL alone, FDCL is a zero until
-      the first clustering).
+    * $L_{fdcl}$ (with ``view``, or ``key`` when ``fdcl_view="key"``): `FDCLLoss` of the two
+      views $(z, z')$ under EFC's pseudo-labels of ``indices``; by default, as the paper's
+      warm-up trains AMCL alone, a zero until the first clustering (with
+      ``fdcl_during_warmup``, labels ``-1`` there: only the other view is a positive).
 
     A predictor whose decoder reads attribute-aware features (the paper's ADP) calls `fuse` on
     its mode features, decodes ``fused`` and passes ``values`` as ``attribute_values``; then
