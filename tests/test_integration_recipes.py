@@ -57,8 +57,9 @@ def run(name: str, namespace: dict[str, object]) -> dict[str, object]:
 
 def test_every_recipe_is_short_and_found() -> None:
     found = recipes()
-    wanted = {"lightning", "hivt-size", "hivt-init", "hivt-fit", "hivt-step", "qcnet-init",
-              "qcnet-fit", "qcnet-step", "loop-setup", "lightning-pl"}  # fmt: skip
+    wanted = {"lightning", "hivt-size", "hivt-init", "hivt-fit", "hivt-step", "hivt-terms",
+              "qcnet-init", "qcnet-fit", "qcnet-step", "qcnet-terms", "loop-setup",
+              "lightning-pl"}  # fmt: skip
     assert wanted | {"loop"} <= set(found)
     assert all(len(code.strip().splitlines()) <= 10 for code in found.values())
 
@@ -134,7 +135,7 @@ class ToyHiVT(nn.Module):
         loss = ((y_hat - data.y).norm(dim=-1) * reg_mask).sum() / reg_mask.sum().clamp(min=1)
         namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
                      "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("hivt-step", namespace)
+        return run("hivt-terms", run("hivt-step", namespace))
 
 
 def hivt_batches(count: int = 4) -> list[tuple[TemporalData, torch.Tensor]]:
@@ -263,7 +264,7 @@ class ToyQCNet(nn.Module):
         loss = ((pred - target).norm(dim=-1) * reg_mask).sum() / reg_mask.sum().clamp(min=1)
         namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
                      "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("qcnet-step", namespace)
+        return run("qcnet-terms", run("qcnet-step", namespace))
 
 
 def qcnet_batch(seed: int) -> HeteroData:

@@ -45,7 +45,7 @@ class HiVTWithSAIL(HIVT.HiVT):
         loss = HIVT.HiVT.training_step(self, data, batch_idx)
         namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
                      "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("hivt-step", namespace)
+        return run("hivt-terms", run("hivt-step", namespace))
 
     def training_step(self, data: object, batch_idx: int) -> torch.Tensor:
         return self.recipe_step(data, batch_idx)["loss"]

@@ -41,7 +41,7 @@ class QCNetWithSAIL(QCNET.QCNet):
         loss = QCNET.QCNet.training_step(self, data, batch_idx)
         namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
                      "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("qcnet-step", namespace)
+        return run("qcnet-terms", run("qcnet-step", namespace))
 
     def training_step(self, data: object, batch_idx: int) -> torch.Tensor:
         return self.recipe_step(data, batch_idx)["loss"]
