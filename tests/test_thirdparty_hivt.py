@@ -11,6 +11,8 @@ import pytest
 import torch
 
 pytest.importorskip("torch_geometric", reason="the real-predictor tests need torch-geometric")
+pytest.importorskip("pytorch_lightning", reason="HiVT and QCNet are pytorch_lightning modules")
+pytest.importorskip("torchmetrics", reason="HiVT and QCNet import torchmetrics")
 pytest.importorskip("pandas", reason="HiVT's processing reads its logs with pandas")
 
 from test_integration_recipes import recipes, run
