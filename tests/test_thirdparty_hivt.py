@@ -3,8 +3,6 @@ Argoverse 1 size) with batches from HiVT's own processing of synthetic logs."""
 
 from __future__ import annotations
 
-import copy
-import io
 from pathlib import Path
 
 import pytest
@@ -16,6 +14,7 @@ pytest.importorskip("torchmetrics", reason="HiVT and QCNet import torchmetrics")
 pytest.importorskip("pandas", reason="HiVT's processing reads its logs with pandas")
 
 from test_integration_recipes import recipes, run
+from thirdparty import checks
 from thirdparty import hivt as real
 
 from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
@@ -81,30 +80,7 @@ def model(loader: object) -> torch.nn.Module:
 
 
 def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batches: list) -> None:
-    assert not model.objective.key_encoder.target._forward_hooks  # built before the capture
-    model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
-    optimizer = torch.optim.Adam(model.parameters(), lr=5e-4)
-    encoder = [p for p in model.local_encoder.parameters() if p.requires_grad]
-    for epoch in range(2):
-        for step, data in enumerate(batches):
-            out = model.recipe_step(data.clone(), step)
-            terms = out["terms"]
-            assert set(terms) == {"attr", "amcl", "fdcl", "loss"} and torch.isfinite(out["loss"])
-            # each term on its own reaches the encoder; FDCL waits for the first clustering
-            clustered = model.objective.efc.num_clusterings > 0
-            assert clustered or float(terms["fdcl"].detach()) == 0.0
-            for name in ("attr", "amcl", "fdcl") if clustered else ("attr", "amcl"):
-                grads = torch.autograd.grad(terms[name], encoder, retain_graph=True,
-                                            allow_unused=True)  # fmt: skip
-                reached = sum(g is not None and bool(g.abs().sum() > 0) for g in grads)
-                assert reached > len(encoder) // 2, (name, reached, len(encoder))
-            optimizer.zero_grad()
-            out["loss"].backward()
-            optimizer.step()
-            model.objective.step(epoch + (step + 1) / len(batches))
-        model.objective.on_epoch_end(epoch + 1)
-    assert model.objective.efc.num_clusterings == 2
-    assert len(model.objective.amcl.queue) > 0
+    checks.train_two_epochs(model, batches, model.local_encoder)
     # gated fusion: HiVT's own loss reaches the heads the decoder reads, whose predictions
     # are the ones L_attr supervised
     data = batches[0].clone()
@@ -118,37 +94,17 @@ def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batche
 def test_the_objective_survives_checkpoints_and_copies(
     model: torch.nn.Module, batches: list
 ) -> None:
-    model.recipe_step(batches[0].clone(), 0)  # the capture holds a non-leaf output now
-    restored = real.build(HIVT, HiVTWithSAIL)
-    restored.load_state_dict(model.state_dict())
-    for key, value in model.objective.state_dict().items():
-        torch.testing.assert_close(restored.objective.state_dict()[key], value, msg=key)
-    twin = copy.deepcopy(model)
-    buffer = io.BytesIO()
-    torch.save(model, buffer)
-    buffer.seek(0)
-    loaded = torch.load(buffer, weights_only=False)
-    for other in (twin, loaded):
-        assert other.capture is not model.capture and other.capture.output is None
-        assert other.decoder.fuse.__self__ is other.objective  # fuses with its own heads
-        out = other.recipe_step(batches[1].clone(), 1)
-        assert torch.isfinite(out["loss"]) and other.capture.output is not None
-    assert model.capture.output is not twin.capture.output
+    def fuses_with_its_own_heads(other: torch.nn.Module) -> None:
+        assert other.decoder.fuse.__self__ is other.objective
+
+    checks.check_copies(model, lambda: real.build(HIVT, HiVTWithSAIL), batches,
+                        each_copy=fuses_with_its_own_heads)  # fmt: skip
 
 
 def test_the_lightning_recipe_on_the_real_hivt(loader: object, tmp_path: Path) -> None:
-    pl = pytest.importorskip("pytorch_lightning")
     torch.manual_seed(0)
-    model = fitted(real.build(HIVT, HiVTWithSAIL), loader)
-    model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
-    options = {"accelerator": "cpu", "devices": 1, "logger": False, "enable_checkpointing": False,
-               "enable_progress_bar": False, "enable_model_summary": False,
-               "default_root_dir": tmp_path}  # fmt: skip
-    namespace = {"Trainer": pl.Trainer, "EPOCHS": 2, "model": model, "train_loader": loader,
-                 "trainer_options": options}  # fmt: skip
     assert "pytorch_lightning" in recipes()["lightning-pl"]
-    run("lightning-pl", namespace)
-    assert model.objective.efc.num_clusterings == 2
+    checks.lightning_recipe(run, fitted(real.build(HIVT, HiVTWithSAIL), loader), loader, tmp_path)
 
 
 def test_the_view_of_the_unchanged_history_is_hivts_own_processing(batches: list) -> None:

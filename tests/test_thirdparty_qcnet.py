@@ -3,8 +3,6 @@ with scenes from QCNet's own feature functions on synthetic tracks and a synthet
 
 from __future__ import annotations
 
-import copy
-import io
 from pathlib import Path
 
 import pytest
@@ -16,6 +14,7 @@ pytest.importorskip("torchmetrics", reason="HiVT and QCNet import torchmetrics")
 pytest.importorskip("pandas", reason="QCNet's feature functions read pandas frames")
 
 from test_integration_recipes import run
+from thirdparty import checks
 from thirdparty import qcnet as real
 
 from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
@@ -66,65 +65,20 @@ def model(loader: object) -> torch.nn.Module:
 
 
 def test_every_term_trains_the_real_encoder(model: torch.nn.Module, loader: object) -> None:
-    assert not model.objective.key_encoder.target._forward_hooks  # built before the capture
-    model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
-    optimizer = torch.optim.Adam(model.parameters(), lr=5e-4)
-    encoder = [p for p in model.encoder.agent_encoder.parameters() if p.requires_grad]
-    for epoch in range(2):
-        for step, data in enumerate(loader):
-            out = model.recipe_step(data, step)
-            terms = out["terms"]
-            assert set(terms) == {"attr", "amcl", "fdcl", "loss"} and torch.isfinite(out["loss"])
-            clustered = model.objective.efc.num_clusterings > 0
-            assert clustered or float(terms["fdcl"].detach()) == 0.0
-            for name in ("attr", "amcl", "fdcl") if clustered else ("attr", "amcl"):
-                grads = torch.autograd.grad(terms[name], encoder, retain_graph=True,
-                                            allow_unused=True)  # fmt: skip
-                reached = sum(g is not None and bool(g.abs().sum() > 0) for g in grads)
-                assert reached > len(encoder) // 2, (name, reached, len(encoder))
-            optimizer.zero_grad()
-            out["loss"].backward()
-            optimizer.step()
-            model.objective.step(epoch + (step + 1) / BATCHES)
-        model.objective.on_epoch_end(epoch + 1)
-    assert model.objective.efc.num_clusterings == 2
-    assert len(model.objective.amcl.queue) > 0
+    checks.train_two_epochs(model, list(loader), model.encoder.agent_encoder)
 
 
 def test_the_objective_survives_checkpoints_and_copies(
     model: torch.nn.Module, loader: object
 ) -> None:
-    batches = list(loader)
-    model.recipe_step(batches[0], 0)  # the capture holds a non-leaf scene_enc now
-    restored = QCNetWithSAIL(**real.HPARAMS)
-    restored.load_state_dict(model.state_dict())
-    for key, value in model.objective.state_dict().items():
-        torch.testing.assert_close(restored.objective.state_dict()[key], value, msg=key)
-    twin = copy.deepcopy(model)
-    buffer = io.BytesIO()
-    with real.registered(QCNET):  # QCNet's classes pickle by their (HiVT-shared) module names
-        torch.save(model, buffer)
-        buffer.seek(0)
-        loaded = torch.load(buffer, weights_only=False)
-    for other in (twin, loaded):
-        assert other.capture is not model.capture and other.capture.output is None
-        out = other.recipe_step(list(loader)[1], 1)
-        assert torch.isfinite(out["loss"]) and other.capture.output is not None
-    assert model.capture.output is not twin.capture.output
+    # QCNet's classes pickle by their module names, which HiVT shares
+    checks.check_copies(model, lambda: QCNetWithSAIL(**real.HPARAMS), list(loader),
+                        pickling=lambda: real.registered(QCNET))  # fmt: skip
 
 
 def test_the_lightning_recipe_on_the_real_qcnet(loader: object, tmp_path: Path) -> None:
-    pl = pytest.importorskip("pytorch_lightning")
     torch.manual_seed(0)
-    model = fitted(QCNetWithSAIL(**real.HPARAMS), loader)
-    model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
-    options = {"accelerator": "cpu", "devices": 1, "logger": False, "enable_checkpointing": False,
-               "enable_progress_bar": False, "enable_model_summary": False,
-               "default_root_dir": tmp_path}  # fmt: skip
-    namespace = {"Trainer": pl.Trainer, "EPOCHS": 2, "model": model, "train_loader": loader,
-                 "trainer_options": options}  # fmt: skip
-    run("lightning-pl", namespace)
-    assert model.objective.efc.num_clusterings == 2
+    checks.lightning_recipe(run, fitted(QCNetWithSAIL(**real.HPARAMS), loader), loader, tmp_path)
 
 
 def test_the_view_keeps_qcnets_fields_consistent(loader: object) -> None:
