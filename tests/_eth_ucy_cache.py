@@ -8,6 +8,7 @@ from pathlib import Path
 import torch
 
 from examples.sail import eth_ucy_benchmark as bench
+from examples.sail.run_cache import save_result
 
 
 def fake_cache(out: Path, budget: bench.Budget) -> None:
@@ -26,4 +27,4 @@ def fake_cache(out: Path, budget: bench.Budget) -> None:
                 result = {"ade": fde / 2, "fde": fde, "budget": asdict(budget)}
                 if variant == "F":
                     result |= {"ade1": fde, "fde1": 2 * fde}
-                bench._save(result, out / scene / f"{variant}-s{seed}.pt")
+                save_result(result, out / scene / f"{variant}-s{seed}.pt")

@@ -13,6 +13,7 @@ from _eth_ucy_cache import fake_cache
 
 from examples.sail import eth_ucy_benchmark as bench
 from examples.sail.data import AgentSamples
+from examples.sail.run_cache import is_cached
 from examples.sail.train import prepare
 
 
@@ -114,8 +115,8 @@ def test_constant_velocity_on_truncated_windows_scores_the_steps_they_have(tmp_p
 def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     budget = bench.Budget()
     fake_cache(tmp_path, budget)
-    assert bench._cached(tmp_path / "eth" / "F-s0.pt", budget)
-    assert not bench._cached(tmp_path / "eth" / "F-s0.pt", bench.Budget(epochs=3))
+    assert is_cached(tmp_path / "eth" / "F-s0.pt", budget)
+    assert not is_cached(tmp_path / "eth" / "F-s0.pt", bench.Budget(epochs=3))
     rows = bench.collect(tmp_path, ["eth", "hotel"])
     bench.write_csv(rows, tmp_path / "report" / "eth_ucy.csv")
     with open(tmp_path / "report" / "eth_ucy.csv") as file:

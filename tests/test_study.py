@@ -12,6 +12,7 @@ from _eth_ucy_cache import fake_cache
 
 from examples.sail import eth_ucy_benchmark as bench
 from examples.sail.intervals import Change
+from examples.sail.run_cache import save_result
 from examples.sail.selection import choose, selection_markdown, val_changes
 from examples.sail.study import COLUMNS, eth_ucy_rows, write_study
 
@@ -65,7 +66,7 @@ def val_cache(out: Path, changes: dict[str, tuple[float, float]]) -> None:
             fde[-1] = plain[-1] * hard
             val = {"ade": fde / 2, "fde": fde}
             result = {"ade": fde, "fde": fde, "val": val, "budget": budget}
-            bench._save(result, out / scene / f"{variant}-s0.pt")
+            save_result(result, out / scene / f"{variant}-s0.pt")
 
 
 def test_the_choice_reads_validation_only_and_respects_the_all_limit(tmp_path: Path) -> None:
@@ -81,7 +82,7 @@ def test_the_choice_reads_validation_only_and_respects_the_all_limit(tmp_path: P
     for scene in SCENES:  # a run cached before validation errors were kept is no candidate
         result = torch.load(tmp_path / scene / "Fp-s0.pt", weights_only=False)
         del result["val"]
-        bench._save(result, tmp_path / scene / "Fp-s0.pt")
+        save_result(result, tmp_path / scene / "Fp-s0.pt")
     assert set(val_changes(tmp_path, list(SCENES), ["F", "Fp"], [0], resamples=100)) == {"F"}
 
 
@@ -101,6 +102,6 @@ def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
     fake_cache(tmp_path, bench.Budget())
     for scene, epoch in (("eth", 3), ("hotel", 8)):
         path = tmp_path / scene / "F-s0.pt"
-        bench._save(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
+        save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
     table = selected_epochs(tmp_path, [0], SCENES, ("F",))
     assert "| F | 2 | 3: 1, 8: 1 | 50 % |" in table

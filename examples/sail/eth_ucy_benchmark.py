@@ -40,7 +40,6 @@ import argparse
 import copy
 import csv
 import math
-import os
 import statistics
 import time
 from dataclasses import asdict, dataclass
@@ -57,6 +56,7 @@ from .eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource, read_tracks
 from .evaluate import sample_errors
 from .model import SAILConfig
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
+from .run_cache import is_cached, save_result
 from .train import Prepared, TrainConfig, Trainer, prepare
 from .variants import TABLE8, TRAINED, with_variant
 
@@ -189,13 +189,6 @@ def train_variant(
     }
 
 
-def _save(result: dict[str, object], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    torch.save(result, temporary)
-    os.replace(temporary, path)
-
-
 def run(
     root: Path,
     out: Path,
@@ -210,7 +203,7 @@ def run(
             (variant, seed)
             for seed in seeds
             for variant in variants
-            if not _cached(out / scene / f"{variant}-s{seed}.pt", budget)
+            if not is_cached(out / scene / f"{variant}-s{seed}.pt", budget)
         ]
         baselines = out / scene / "baselines.pt"
         if not wanted and baselines.exists():
@@ -227,22 +220,17 @@ def run(
             cv1, cv20 = (constant_velocity_errors(splits["test"], k, 0) for k in (1, MODES))
             result = {"cv1": cv1, "cv20": cv20, "tokens": splits["test"].samples.tokens}
             result["val_cv1"] = constant_velocity_errors(val, 1, 0)  # ranks the val tails
-            _save(result, baselines)
+            save_result(result, baselines)
         for variant, seed in wanted:
             print(f"{scene} {variant} seed {seed}: training", flush=True)
             result = train_variant(variant, seed, splits["train"], val, splits["test"], budget)
-            _save(result, out / scene / f"{variant}-s{seed}.pt")
+            save_result(result, out / scene / f"{variant}-s{seed}.pt")
             print(
                 f"{scene} {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
                 f"{float(result['fde'].mean()):.3f} (epoch {result['epoch']}, "
                 f"{result['seconds']:.0f} s)",
                 flush=True,
             )
-
-
-def _cached(path: Path, budget: Budget) -> bool:
-    """Whether ``path`` holds a finished run of this budget (another budget is trained again)."""
-    return path.exists() and torch.load(path, weights_only=False)["budget"] == asdict(budget)
 
 
 def collect(out: Path, scenes: list[str]) -> list[dict[str, object]]:

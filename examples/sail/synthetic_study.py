@@ -20,7 +20,6 @@ interrupted study resumes; `study` reads the cache.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from .baselines import constant_velocity
 from .evaluate import sample_errors
 from .model import SAILConfig
 from .nuscenes_schema import ensure_database, prediction_tokens
+from .run_cache import is_cached, save_result
 from .traffic_world import BEHAVIOURS, WorldOptions, sample_behaviour, simulate_world
 from .train import Prepared, TrainConfig, Trainer, prepare
 from .variants import TRAINED, with_variant
@@ -83,17 +83,6 @@ def variant_config(
     return with_variant(config, variant)
 
 
-def _save(result: dict[str, object], path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    torch.save(result, temporary)
-    os.replace(temporary, path)
-
-
-def _cached(path: Path, budget: SyntheticBudget) -> bool:
-    return path.exists() and torch.load(path, weights_only=False)["budget"] == asdict(budget)
-
-
 def baselines(test: Prepared, labels: dict[str, str]) -> dict[str, object]:
     """Constant velocity's per-sample ``(ade, fde)`` on ``test``, each sample's world label
     and the tokens."""
@@ -127,7 +116,7 @@ def run(
         (variant, seed)
         for seed in seeds
         for variant in variants
-        if not _cached(out / f"{variant}-s{seed}.pt", budget)
+        if not is_cached(out / f"{variant}-s{seed}.pt", budget)
     ]
     if not wanted and (out / "baselines.pt").exists():
         return
@@ -139,7 +128,7 @@ def run(
     )
     if not (out / "baselines.pt").exists():
         labels = world_labels(budget.world_seed, WorldOptions.from_kwargs(**options))
-        _save(baselines(test, labels), out / "baselines.pt")
+        save_result(baselines(test, labels), out / "baselines.pt")
     steps = train.samples.history.shape[1], train.samples.future.shape[1]
     for variant, seed in wanted:
         print(f"synthetic {variant} seed {seed}: training", flush=True)
@@ -153,7 +142,7 @@ def run(
             "seconds": time.perf_counter() - start,
             "log": trainer.log,
         }
-        _save(result, out / f"{variant}-s{seed}.pt")
+        save_result(result, out / f"{variant}-s{seed}.pt")
         print(
             f"synthetic {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
             f"{float(result['fde'].mean()):.3f} ({result['seconds']:.0f} s)",

@@ -1,0 +1,27 @@
+"""The studies' run cache: one small result file per finished run, written atomically."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+
+__all__ = ["is_cached", "save_result"]
+
+
+def save_result(result: dict[str, object], path: Path) -> None:
+    """Write ``result`` to ``path`` through a temporary file and a rename, so an interrupted
+    write never leaves a partial result."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    torch.save(result, temporary)
+    os.replace(temporary, path)
+
+
+def is_cached(path: Path, budget: Any) -> bool:
+    """Whether ``path`` holds a finished run of this budget (a dataclass; a run of another
+    budget is trained again)."""
+    return path.exists() and torch.load(path, weights_only=False)["budget"] == asdict(budget)
