@@ -23,7 +23,13 @@ from longtail_contrast.attributes import tail_subsets
 
 from .intervals import Change, paired_change
 
-__all__ = ["pooled_changes", "pooled_errors", "pooled_markdown", "pooled_rankings"]
+__all__ = [
+    "pooled_changes",
+    "pooled_errors",
+    "pooled_markdown",
+    "pooled_metrics",
+    "pooled_rankings",
+]
 
 PERCENTS = (1, 2, 3, 4, 5)
 
@@ -40,7 +46,20 @@ def pooled_errors(
     of one variant and seed on ``split`` (``"test"`` or ``"val"``, each scene's fixed
     validation subset) over ``scenes``, concatenated in their order; ``None`` unless every
     scene has the run (with its validation errors, for ``"val"``)."""
-    parts = []
+    pooled = pooled_metrics(out, scenes, variant, seed, (metric,), split)
+    return None if pooled is None else pooled[metric]
+
+
+def pooled_metrics(
+    out: Path,
+    scenes: list[str],
+    variant: str,
+    seed: int,
+    metrics: tuple[str, ...],
+    split: str = "test",
+) -> dict[str, Tensor] | None:
+    """`pooled_errors` of several metrics at once, each scene's file read once."""
+    parts: dict[str, list[Tensor]] = {metric: [] for metric in metrics}
     for scene in scenes:
         path = out / scene / f"{variant}-s{seed}.pt"
         if not path.exists():
@@ -48,8 +67,10 @@ def pooled_errors(
         result = torch.load(path, weights_only=False)
         if split == "val" and "val" not in result:
             return None
-        parts.append(result[metric] if split == "test" else result["val"][metric])
-    return torch.cat(parts)
+        errors = result if split == "test" else result["val"]
+        for metric in metrics:
+            parts[metric].append(errors[metric])
+    return {metric: torch.cat(values) for metric, values in parts.items()}
 
 
 def pooled_rankings(out: Path, scenes: list[str], heldout_seed: int | None) -> dict[str, Tensor]:

@@ -29,7 +29,7 @@ from longtail_contrast.attributes import tail_subsets
 
 from .eth_ucy import SCENES
 from .intervals import paired_change
-from .pooled import PERCENTS, pooled_errors, pooled_rankings
+from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .selection import choose, selection_markdown, val_changes
 
 __all__ = ["COLUMNS", "eth_ucy_errors", "study_markdown", "study_rows", "write_study"]
@@ -55,14 +55,13 @@ def eth_ucy_errors(
     out: Path, seeds: list[int], scenes: list[str], variants: tuple[str, ...] = VARIANTS
 ) -> Errors:
     """Variant → seed → ``{"ade", "fde"}`` pooled test errors of every cached run that has
-    every scene (`pooled.pooled_errors`)."""
+    every scene (`pooled.pooled_metrics`)."""
     errors: Errors = {}
     for variant in variants:
         for seed in seeds:
-            fde = pooled_errors(out, scenes, variant, seed)
-            if fde is not None:
-                ade = pooled_errors(out, scenes, variant, seed, metric="ade")
-                errors.setdefault(variant, {})[seed] = {"ade": ade, "fde": fde}
+            pooled = pooled_metrics(out, scenes, variant, seed, ("ade", "fde"))
+            if pooled is not None:
+                errors.setdefault(variant, {})[seed] = pooled
     return errors
 
 
