@@ -82,4 +82,5 @@ EFC_BUFFERS = (
     "stability_history",
     "cluster_epochs",
     "last_epoch",
+    "shard_layout",
 )

@@ -27,15 +27,18 @@ WORLD_SIZE = 2
 COLLECTIVE_TIMEOUT_S = 60
 
 
-def entry(rank: int, worker_name: str, init_method: str, out_dir: str, args: tuple) -> None:
-    """Run ``worker_name(rank, *args)`` inside a gloo process group and save what it returns."""
+def entry(
+    rank: int, world_size: int, worker_name: str, init_method: str, out_dir: str, args: tuple
+) -> None:
+    """Run ``worker_name(rank, *args)`` inside a gloo process group of ``world_size`` ranks and
+    save what it returns."""
     torch.set_num_threads(1)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     dist.init_process_group(
         "gloo",
         init_method=init_method,
         rank=rank,
-        world_size=WORLD_SIZE,
+        world_size=world_size,
         timeout=timedelta(seconds=COLLECTIVE_TIMEOUT_S),
     )
     try:
@@ -239,6 +242,7 @@ def efc_batch(rank: int, epoch: int, call: int) -> tuple[torch.Tensor, torch.Ten
 
 
 def make_efc(backend: str) -> Any:
+    """Every rank holds the whole bank and rank 0 clusters it (``sharded=False``)."""
     from longtail_contrast.clustering import EvolvingFeatureClustering
 
     return EvolvingFeatureClustering(
@@ -250,6 +254,7 @@ def make_efc(backend: str) -> Any:
         backend=backend,
         niter=20,
         seed=0,
+        sharded=False,
     )
 
 
@@ -257,7 +262,7 @@ def efc_snapshot(efc: Any) -> dict[str, Any]:
     return {
         "buffers": {name: getattr(efc, name).clone() for name in EFC_BUFFERS},
         "state_dict": {name: value.clone() for name, value in efc.state_dict().items()},
-        "labels": efc.labels(torch.arange(EFC_NUM_SAMPLES)).clone(),
+        "labels": efc.labels(torch.arange(efc.num_samples)).clone(),
     }
 
 
@@ -280,6 +285,69 @@ def efc_run(rank: int, backend: str) -> dict[str, Any]:
         clustered = efc.step(epoch)
         epochs.append({"clustered": bool(clustered), **efc_snapshot(efc)})
     return {"epochs": epochs}
+
+
+# --------------------------------------------------------------------------------------------
+# EFC with a sharded bank: distributed k-means on 2 and 4 ranks (scenario e)
+# --------------------------------------------------------------------------------------------
+
+SHARD_NUM_SAMPLES = 50  # blocks of 25 (2 ranks) or 13 (4 ranks); rows 39.. are never written
+SHARD_WRITTEN = 39  # so the last block of 4 ranks, [39, 50), never holds a seen row
+SHARD_EPOCHS = 4  # warm-up 1, every 1: clusters at epochs 1..3
+SHARD_CALLS = 6  # update calls per epoch
+SHARD_BATCH = (7, 3, 0, 5)  # rows per call of each rank: uneven, and rank 2 writes none
+SHARD_SETTINGS = {  # world size -> the bank's dtype and k-means restarts
+    2: {"bank_dtype": torch.float32, "n_init": 1},
+    4: {"bank_dtype": torch.float16, "n_init": 2},
+}
+
+
+def shard_batch(world: int, rank: int, epoch: int, call: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Features and indices rank ``rank`` of ``world`` writes in call ``call`` of ``epoch``:
+    indices drawn with repetition, so duplicates occur within a rank and across ranks."""
+    generator = _generator(61, world, rank, epoch, call)
+    indices = torch.randint(SHARD_WRITTEN, (SHARD_BATCH[rank],), generator=generator)
+    noise = 0.3 * torch.randn(indices.shape[0], EFC_DIM, generator=generator)
+    return EFC_CENTERS[efc_blob(indices, epoch)] + noise, indices
+
+
+def make_sharded_efc(world: int, sharded: bool | None = None) -> Any:
+    """EFC with the defaults under torch.distributed (sharded, backend "auto" = torch)."""
+    from longtail_contrast.clustering import EvolvingFeatureClustering
+
+    return EvolvingFeatureClustering(
+        SHARD_NUM_SAMPLES, EFC_DIM, num_clusters=EFC_CLUSTERS, warmup_epochs=1, every=1,
+        seed=3, sharded=sharded, **SHARD_SETTINGS[world],
+    )  # fmt: skip
+
+
+def shard_worker(rank: int, world: int) -> dict[str, Any]:
+    """Train the schedule, then a checkpoint round trip and a load of another rank's state."""
+    efc = make_sharded_efc(world)
+    epochs = []
+    for epoch in range(SHARD_EPOCHS):
+        for call in range(SHARD_CALLS):
+            efc.update(*shard_batch(world, rank, epoch, call))
+        clustered = efc.step(epoch)
+        epochs.append({"clustered": bool(clustered), **efc_snapshot(efc)})
+    state = {name: value.clone() for name, value in efc.state_dict().items()}
+    restored = make_sharded_efc(world)
+    restored.load_state_dict(state)
+    other = {name: value.clone() for name, value in state.items()}
+    other["shard_layout"] = torch.tensor([(rank + 1) % world, world])
+    try:
+        make_sharded_efc(world).load_state_dict(other)
+        other_rank_error = ""
+    except RuntimeError as error:
+        other_rank_error = str(error)
+    return {
+        "epochs": epochs,
+        "shard": (efc.shard_start, efc.bank.shape[0]),
+        "bank_bytes": efc.bank.numel() * efc.bank.element_size(),
+        "state": state,
+        "restored": {name: value.clone() for name, value in restored.state_dict().items()},
+        "other_rank_error": other_rank_error,
+    }
 
 
 # --------------------------------------------------------------------------------------------
@@ -397,6 +465,7 @@ def objective_ddp_worker(rank: int) -> dict[str, Any]:
         "queue": net.objective.amcl.queue.keys.clone(),
         "queue_indices": net.objective.amcl.queue.indices.clone(),
         "bank": net.objective.efc.bank.clone(),
+        "shard_start": net.objective.efc.shard_start,
         "assignments": net.objective.efc.assignments.clone(),
         "encoder": net.encoder[0].weight.detach().clone(),
         "heads": next(net.objective.attribute_head.parameters()).detach().clone(),

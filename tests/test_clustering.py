@@ -120,8 +120,8 @@ def test_new_module_has_empty_state() -> None:
     assert efc.bank.dtype == torch.float32
     assert efc.seen.dtype == torch.bool
     assert not efc.seen.any()
-    assert efc.assignments.dtype == torch.int64
-    assert torch.equal(efc.assignments, torch.full((7,), -1))
+    assert efc.assignments.dtype == torch.int32  # every rank holds all labels: 4 bytes each
+    assert torch.equal(efc.assignments, torch.full((7,), -1, dtype=torch.int32))
     assert efc.centroids.shape == (4, 3)
     assert efc.centroids.dtype == torch.float32
     assert efc.centroid_valid.dtype == torch.bool

@@ -27,14 +27,14 @@ LOSS_TOL = {"rtol": 1e-5, "atol": 1e-6}
 # ---------------------------------------------------------------------------- harness
 
 
-def spawn(out_dir: Path, worker_name: str, *args: Any) -> list[dict[str, Any]]:
-    """Run ``workers.<worker_name>(rank, *args)`` on ``WORLD`` gloo ranks; their results by rank."""
+def spawn(out_dir: Path, worker_name: str, *args: Any, world: int = WORLD) -> list[dict[str, Any]]:
+    """Run ``workers.<worker_name>(rank, *args)`` on ``world`` gloo ranks; their results by rank."""
     out_dir.mkdir(parents=True, exist_ok=True)
     init_method = f"file://{out_dir / 'rendezvous'}"
     context = mp.spawn(
         workers.entry,
-        args=(worker_name, init_method, str(out_dir), args),
-        nprocs=WORLD,
+        args=(world, worker_name, init_method, str(out_dir), args),
+        nprocs=world,
         join=False,
     )
     deadline = time.monotonic() + SPAWN_TIMEOUT_S
@@ -44,7 +44,7 @@ def spawn(out_dir: Path, worker_name: str, *args: Any) -> list[dict[str, Any]]:
                 if process.is_alive():
                     process.terminate()
             pytest.fail(f"{worker_name} did not finish within {SPAWN_TIMEOUT_S} s (deadlock?)")
-    return [torch.load(out_dir / f"rank{r}.pt", weights_only=True) for r in range(WORLD)]
+    return [torch.load(out_dir / f"rank{r}.pt", weights_only=True) for r in range(world)]
 
 
 def identical(a: torch.Tensor, b: torch.Tensor) -> bool:
@@ -434,6 +434,126 @@ def test_efc_clusters_the_blobs_after_warm_up(efc_results: list[dict]) -> None:
         assert bool((labels[seen] >= 0).all())
 
 
+# ---------------------------------------------------------------- (e) EFC, sharded bank
+
+
+SHARD_WORLDS = (2, 4)
+
+
+@pytest.fixture(scope="module", params=SHARD_WORLDS)
+def shard_world(request: pytest.FixtureRequest) -> int:
+    return request.param
+
+
+@pytest.fixture(scope="module")
+def shard_results(shard_world: int, tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+    out = tmp_path_factory.mktemp(f"shard{shard_world}")
+    return spawn(out, "shard_worker", shard_world, world=shard_world)
+
+
+@pytest.fixture(scope="module")
+def shard_reference(shard_world: int) -> list[dict[str, Any]]:
+    """One process, unsharded, fed every call's rows concatenated in rank order."""
+    efc = workers.make_sharded_efc(shard_world, sharded=False)
+    epochs = []
+    for epoch in range(workers.SHARD_EPOCHS):
+        for call in range(workers.SHARD_CALLS):
+            parts = [workers.shard_batch(shard_world, r, epoch, call) for r in range(shard_world)]
+            efc.update(*(torch.cat(tensors) for tensors in zip(*parts, strict=True)))
+        clustered = efc.step(epoch)
+        epochs.append({"clustered": bool(clustered), **workers.efc_snapshot(efc)})
+    return epochs
+
+
+GLOBAL_STATE = ("assignments", "centroids", "centroid_valid", "stability_history",
+                "cluster_epochs", "last_epoch")  # fmt: skip
+
+
+def test_sharded_scenario_has_duplicates_empty_batches_and_ranks_without_rows(
+    shard_world: int, shard_results: list[dict]
+) -> None:
+    indices = [
+        torch.cat([workers.shard_batch(shard_world, r, 0, c)[1] for c in range(6)])
+        for r in range(shard_world)
+    ]
+    everything = torch.cat(indices)
+    assert everything.unique().numel() < everything.numel()  # duplicates
+    assert len({len(part) for part in indices}) == shard_world  # uneven batches
+    last = shard_results[-1]["epochs"][-1]["buffers"]["seen"]
+    assert (not bool(last.any())) == (shard_world == 4)  # 4 ranks: the last block stays empty
+    if shard_world == 4:
+        assert indices[2].numel() == 0  # a rank that never writes
+
+
+def test_sharded_state_is_identical_on_every_rank(shard_results: list[dict]) -> None:
+    for epoch in range(workers.SHARD_EPOCHS):
+        first = shard_results[0]["epochs"][epoch]
+        assert first["clustered"] == (epoch >= 1)
+        for rank, result in enumerate(shard_results[1:], start=1):
+            snapshot = result["epochs"][epoch]
+            assert snapshot["clustered"] == first["clustered"]
+            for name in GLOBAL_STATE:
+                assert_identical(
+                    snapshot["buffers"][name], first["buffers"][name], f"{epoch}/{rank}: {name}"
+                )
+            assert_identical(snapshot["labels"], first["labels"], f"{epoch}/{rank}: labels")
+
+
+def test_sharded_clustering_equals_one_process_clustering_the_same_rows(
+    shard_results: list[dict], shard_reference: list[dict]
+) -> None:
+    for epoch, reference in enumerate(shard_reference):
+        for rank, result in enumerate(shard_results):
+            snapshot, where = result["epochs"][epoch], f"epoch {epoch}, rank {rank}"
+            assert snapshot["clustered"] == reference["clustered"], where
+            assert_identical(snapshot["labels"], reference["labels"], f"{where}: labels")
+            for name in ("assignments", "centroid_valid", "cluster_epochs", "last_epoch"):
+                expected = reference["buffers"][name]
+                assert_identical(snapshot["buffers"][name], expected, f"{where}: {name}")
+            for name in ("centroids", "stability_history"):  # float64 sums in another order
+                torch.testing.assert_close(
+                    snapshot["buffers"][name], reference["buffers"][name], rtol=1e-6, atol=1e-6
+                )
+            start, rows = result["shard"]
+            for name in ("bank", "seen"):  # this rank's block of the single-process bank
+                expected = reference["buffers"][name][start : start + rows]
+                assert_identical(snapshot["buffers"][name], expected, f"{where}: {name}")
+    final = shard_reference[-1]
+    assert bool((final["labels"][: workers.SHARD_WRITTEN] >= 0).all())
+    assert len(final["buffers"]["stability_history"]) == 2  # re-clustered twice after the first
+
+
+def test_sharded_blocks_cover_the_bank_once_within_the_memory_bound(
+    shard_world: int, shard_results: list[dict]
+) -> None:
+    shards = [result["shard"] for result in shard_results]
+    assert [start for start, _ in shards] == [
+        sum(n for _, n in shards[:r]) for r in range(len(shards))
+    ]
+    assert sum(rows for _, rows in shards) == workers.SHARD_NUM_SAMPLES
+    itemsize = torch.empty(
+        0, dtype=workers.SHARD_SETTINGS[shard_world]["bank_dtype"]
+    ).element_size()
+    single = workers.SHARD_NUM_SAMPLES * workers.EFC_DIM * itemsize
+    bound = {2: 0.55, 4: 0.3}[shard_world]
+    assert max(result["bank_bytes"] for result in shard_results) <= bound * single
+
+
+def test_sharded_checkpoint_round_trips_per_rank_and_refuses_another_rank(
+    shard_world: int, shard_results: list[dict]
+) -> None:
+    for rank, result in enumerate(shard_results):
+        assert result["restored"].keys() == result["state"].keys()
+        for name, value in result["state"].items():
+            assert_identical(result["restored"][name], value, f"rank {rank}: {name}")
+        assert_identical(
+            result["state"]["shard_layout"], torch.tensor([rank, shard_world]), "layout"
+        )
+        message = result["other_rank_error"]
+        assert f"block {(rank + 1) % shard_world} of a bank sharded over {shard_world}" in message
+        assert "resume on the same world size" in message
+
+
 # ------------------------------------------------------------------ LongTailObjective + DDP
 
 
@@ -446,8 +566,12 @@ def test_objective_trains_under_ddp_without_unused_parameters(objective_results:
     """Steps without attributes and with a rank holding no valid agent ran under DDP with
     find_unused_parameters=False, and every rank ended with the same state."""
     first, second = objective_results
-    for name in ("queue", "queue_indices", "bank", "assignments", "encoder", "heads"):
+    for name in ("queue", "queue_indices", "assignments", "encoder", "heads"):
         assert identical(first[name], second[name]), name
+    # the bank is sharded: each rank holds its own block of rows
+    assert (first["shard_start"], second["shard_start"]) == (0, first["bank"].shape[0])
+    total = workers.OBJECTIVE_AGENTS * 2 * 4
+    assert first["bank"].shape[0] + second["bank"].shape[0] == total
     held = set(first["queue_indices"].tolist())
     assert set(range(36, 48)) <= held  # both ranks' keys of the last step
     assert not held & set(range(30, 36))  # rank 1 had no valid agent at step 2

@@ -17,17 +17,16 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import numpy as np
 import torch
 from torch import Tensor, nn
 
 from . import distributed
 from ._checks import check_features, check_labels
+from .kmeans import Points, assign, kmeans_faiss, lloyd, seed
 
-__all__ = ["EvolvingFeatureClustering", "kmeans_faiss", "kmeans_plus_plus", "kmeans_torch"]
+__all__ = ["EvolvingFeatureClustering"]
 
 BACKENDS = ("faiss", "torch", "auto")
-_CHUNK_ROWS = 65536
 
 
 class EvolvingFeatureClustering(nn.Module):
@@ -36,7 +35,8 @@ class EvolvingFeatureClustering(nn.Module):
     Parameters
     ----------
     num_samples : int
-        Dataset size: the bank has one row per dataset index.
+        Dataset size: the bank has one row per dataset index (see `AgentIndexMap` for flat
+        agents, so that padding slots take no row).
     dim : int
         Feature dimension ``D``.
     num_clusters : int
@@ -47,12 +47,13 @@ class EvolvingFeatureClustering(nn.Module):
         Re-cluster every ``every`` epochs after the warm-up (paper: 5). ``None``
         clusters once, at the end of the warm-up, and freezes the labels (the
         paper's static-clustering ablation).
-    backend : {"faiss", "torch", "auto"}
-        Both start from the same greedy k-means++ seeds (`kmeans_plus_plus`).
+    backend : {"auto", "faiss", "torch"}
+        Both start from the same greedy k-means++ seeds (`kmeans.seed`).
         ``"faiss"``: `faiss.Kmeans` trained on every seen row (faiss would
-        otherwise subsample to 256 points per centroid). ``"torch"``: Lloyd's
-        algorithm in pure torch, on the bank's device. ``"auto"``: torch for a
-        CUDA bank, faiss otherwise.
+        otherwise subsample to 256 points per centroid), on a float32 copy of them, in one
+        process. ``"torch"``: Lloyd's algorithm in torch on the bank's device, in chunks
+        (no float32 copy of a float16 bank), distributed over the ranks of a sharded bank.
+        ``"auto"``: torch for a sharded or CUDA bank, faiss otherwise.
     niter : int
         k-means iterations.
     n_init : int
@@ -65,16 +66,24 @@ class EvolvingFeatureClustering(nn.Module):
         Seed of the k-means initialisation.
     bank_dtype : torch.dtype
         Storage dtype of the bank; ``torch.float16`` halves its memory. k-means
-        always runs in float32.
+        always computes in float32 (sums in float64), chunk by chunk.
+    sharded : bool or None
+        Under ``torch.distributed``, each rank stores only its block of the bank (rows
+        ``[r S, (r + 1) S)`` with ``S = ceil(num_samples / world_size)``) and k-means runs on
+        every rank over its block. ``None`` (default): sharded when ``torch.distributed`` is
+        initialised at construction. ``False``: every rank holds the whole bank and rank 0
+        clusters it (any backend). The layout is fixed at construction.
 
     Attributes
     ----------
     bank : Tensor
-        ``(num_samples, D)`` the latest feature of every sample.
+        ``(R, D)`` the latest feature of each of this rank's samples: ``R = num_samples``
+        unsharded, about ``num_samples / world_size`` sharded (`shard_start` is the first).
     seen : Tensor
-        ``(num_samples,)`` bool, True once a sample's row was written.
+        ``(R,)`` bool, True once a row was written.
     assignments : Tensor
-        ``(num_samples,)`` int64 pseudo-label of every sample, ``-1`` for none.
+        ``(num_samples,)`` int32 pseudo-label of every sample, ``-1`` for none; the same on
+        every rank.
     centroids : Tensor
         ``(C, D)`` float32 centroids of the last clustering (zeros where invalid).
     centroid_valid : Tensor
@@ -85,6 +94,8 @@ class EvolvingFeatureClustering(nn.Module):
         ``(K,)`` int64 epochs at which clustering ran.
     last_epoch : Tensor
         ``()`` int64 epoch of the last clustering, ``-1`` before any.
+    shard_layout : Tensor
+        ``(2,)`` int64 ``(rank, world size)`` of the bank's layout (``(0, 1)`` unsharded).
 
     Notes
     -----
@@ -92,9 +103,11 @@ class EvolvingFeatureClustering(nn.Module):
     the previous centroids by the Hungarian algorithm on squared centroid
     distances, so a sample's id changes only when its cluster does. At the first
     clustering ids are ordered by decreasing cluster size. Under
-    ``torch.distributed``, `update` gathers rows from every rank in rank order,
-    rank 0 runs k-means and broadcasts centroids and labels, so every rank holds
-    the same state.
+    ``torch.distributed``, `update` gathers rows from every rank in rank order and each
+    rank keeps the rows of its block; k-means all-reduces per-cluster sums and counts, so
+    centroids, labels, ids and the ARI are the same on every rank and equal to one process
+    clustering the same rows. A sharded `state_dict` holds this rank's block (and the
+    layout): it loads on the same rank of the same world size only.
 
     Examples
     --------
@@ -114,6 +127,7 @@ class EvolvingFeatureClustering(nn.Module):
     stability_history: Tensor
     cluster_epochs: Tensor
     last_epoch: Tensor
+    shard_layout: Tensor
 
     def __init__(
         self,
@@ -122,11 +136,12 @@ class EvolvingFeatureClustering(nn.Module):
         num_clusters: int = 5,
         warmup_epochs: int = 10,
         every: int | None = 5,
-        backend: str = "faiss",
+        backend: str = "auto",
         niter: int = 20,
         n_init: int = 1,
         seed: int = 0,
         bank_dtype: torch.dtype = torch.float32,
+        sharded: bool | None = None,
     ) -> None:
         super().__init__()
         for name, value, minimum in (
@@ -143,8 +158,15 @@ class EvolvingFeatureClustering(nn.Module):
             raise ValueError(f"every must be >= 1 or None, got {every}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-        if not bank_dtype.is_floating_point:
-            raise ValueError(f"bank_dtype must be a floating dtype, got {bank_dtype}")
+        if not isinstance(bank_dtype, torch.dtype) or not bank_dtype.is_floating_point:
+            raise ValueError(f"bank_dtype must be a floating torch.dtype, got {bank_dtype!r}")
+        world = distributed.world_size()
+        sharded = world > 1 if sharded is None else bool(sharded)
+        if sharded and world > 1 and backend == "faiss":
+            raise ValueError(
+                "backend='faiss' clusters in one process, but the bank is sharded over "
+                f"{world} ranks: use backend='torch' or 'auto', or sharded=False"
+            )
         self.num_samples = int(num_samples)
         self.dim = int(dim)
         self.num_clusters = int(num_clusters)
@@ -154,14 +176,26 @@ class EvolvingFeatureClustering(nn.Module):
         self.niter = int(niter)
         self.n_init = int(n_init)
         self.seed = int(seed)
-        self.register_buffer("bank", torch.zeros(self.num_samples, self.dim, dtype=bank_dtype))
-        self.register_buffer("seen", torch.zeros(self.num_samples, dtype=torch.bool))
-        self.register_buffer("assignments", torch.full((self.num_samples,), -1, dtype=torch.long))
+        self.shard_count = world if sharded else 1
+        self.shard_rank = distributed.rank() if sharded else 0
+        block = math.ceil(self.num_samples / self.shard_count)
+        self.shard_start = min(self.shard_rank * block, self.num_samples)
+        rows = min(block, self.num_samples - self.shard_start)
+        self.register_buffer("bank", torch.zeros(rows, self.dim, dtype=bank_dtype))
+        self.register_buffer("seen", torch.zeros(rows, dtype=torch.bool))
+        self.register_buffer("assignments", torch.full((self.num_samples,), -1, dtype=torch.int32))
         self.register_buffer("centroids", torch.zeros(self.num_clusters, self.dim))
         self.register_buffer("centroid_valid", torch.zeros(self.num_clusters, dtype=torch.bool))
         self.register_buffer("stability_history", torch.zeros(0, dtype=torch.float64))
         self.register_buffer("cluster_epochs", torch.zeros(0, dtype=torch.long))
         self.register_buffer("last_epoch", torch.tensor(-1, dtype=torch.long))
+        # (rank, world size) of the bank's layout: a sharded state loads only where it was saved
+        self.register_buffer("shard_layout", torch.tensor([self.shard_rank, self.shard_count]))
+
+    @property
+    def sharded(self) -> bool:
+        """Whether this rank holds only its block of the bank."""
+        return self.shard_count > 1
 
     @property
     def num_clusterings(self) -> int:
@@ -175,8 +209,8 @@ class EvolvingFeatureClustering(nn.Module):
 
     @property
     def cluster_sizes(self) -> Tensor:
-        """``(C,)`` number of samples carrying each label."""
-        labelled = self.assignments[self.assignments >= 0]
+        """``(C,)`` int64 number of samples carrying each label."""
+        labelled = self.assignments[self.assignments >= 0].long()
         return torch.bincount(labelled, minlength=self.num_clusters)
 
     @torch.no_grad()
@@ -184,7 +218,8 @@ class EvolvingFeatureClustering(nn.Module):
         """Write detached ``features`` ``(N, D)`` into the bank rows ``indices`` ``(N,)``.
 
         Duplicate indices: the last occurrence wins (under ``torch.distributed``,
-        in the rank-order concatenation of every rank's batch).
+        in the rank-order concatenation of every rank's batch). Sharded, each rank keeps
+        the rows of its block.
         """
         check_features("features", features, f"(N, {self.dim})", 2)
         if features.shape[1] != self.dim:
@@ -198,17 +233,20 @@ class EvolvingFeatureClustering(nn.Module):
         positions = torch.arange(indices.numel(), device=indices.device)
         last = torch.full_like(unique, -1).scatter_reduce(0, inverse, positions, reduce="amax")
         rows = features[last].to(self.bank)
+        # every rank checks every row, so that all of them raise together
         if not bool(torch.isfinite(rows).all()):
             raise ValueError(f"features overflow the bank's {self.bank.dtype} (|x| too large)")
-        self.bank[unique] = rows
-        self.seen[unique] = True
+        local = unique - self.shard_start
+        mine = (local >= 0) & (local < self.bank.shape[0])
+        self.bank[local[mine]] = rows[mine]
+        self.seen[local[mine]] = True
 
     def step(self, epoch: int) -> bool:
         """Re-cluster if ``epoch`` is a clustering epoch; return whether it did.
 
         Fires when ``epoch >= warmup_epochs`` and ``(epoch - warmup_epochs) % every == 0``
         (with ``every=None``: only the first time), only for an epoch later than the
-        last clustering's, and only once a sample has been seen.
+        last clustering's, and only once a sample has been seen (on any rank).
         """
         epoch = int(epoch)
         if epoch < self.warmup_epochs or epoch <= int(self.last_epoch):
@@ -217,7 +255,7 @@ class EvolvingFeatureClustering(nn.Module):
             due = self.num_clusterings == 0
         else:
             due = (epoch - self.warmup_epochs) % self.every == 0
-        if not due or not bool(self.seen.any()):
+        if not due or not self._any_seen():
             return False
         self.recluster(epoch)
         return True
@@ -227,46 +265,51 @@ class EvolvingFeatureClustering(nn.Module):
         """Cluster the seen rows now and relabel every seen sample (stable ids).
 
         ``epoch`` is recorded in `cluster_epochs` and `last_epoch`; without it the
-        clustering is recorded at `last_epoch` (-1 before any scheduled one).
+        clustering is recorded at `last_epoch` (-1 before any scheduled one). Nothing
+        changes until the clustering has succeeded.
         """
-        if epoch is not None:
-            self.last_epoch.fill_(int(epoch))
         new_assignments = torch.full_like(self.assignments, -1)
         new_centroids = torch.zeros_like(self.centroids)
         new_valid = torch.zeros_like(self.centroid_valid)
-        if distributed.rank() == 0:
-            seen_rows = self.seen.nonzero().squeeze(1)
-            features = self.bank[seen_rows].float()
-            centroids, labels = self._kmeans(features)
-            ids = self._stable_ids(centroids, torch.bincount(labels, minlength=len(centroids)))
-            new_assignments[seen_rows] = ids[labels]
+        replicated = not self.sharded and distributed.world_size() > 1
+        if not replicated or distributed.rank() == 0:
+            points = Points(self.bank, self.seen, sharded=self.sharded)
+            centroids, labels = self._kmeans(points)
+            sizes = points.all_reduce(torch.bincount(labels, minlength=len(centroids)))
+            ids = self._stable_ids(centroids, sizes)
+            block = torch.full((self.bank.shape[0],), -1, dtype=torch.int32, device=ids.device)
+            block[self.seen] = ids[labels].to(torch.int32)
+            new_assignments = self._gather_blocks(block)
             new_centroids[ids] = centroids.to(new_centroids)
-            new_valid[ids] = True
-            new_valid &= torch.bincount(new_assignments[seen_rows], minlength=self.num_clusters) > 0
+            new_valid[ids] = sizes > 0
             new_centroids[~new_valid] = 0
-        for tensor in (new_assignments, new_centroids, new_valid):
-            distributed.broadcast_(tensor)
+        if replicated:
+            for tensor in (new_assignments, new_centroids, new_valid):
+                distributed.broadcast_(tensor)
+        history = self.stability_history
         if self.num_clusterings > 0:
             both = (self.assignments >= 0) & (new_assignments >= 0)
-            ari = _adjusted_rand_index(self.assignments[both], new_assignments[both])
-            self.stability_history = torch.cat(
-                [self.stability_history, self.stability_history.new_tensor([ari])]
-            )
+            ari = adjusted_rand_index(self.assignments[both], new_assignments[both])
+            history = torch.cat([history, history.new_tensor([ari])])
         self.assignments.copy_(new_assignments)
         self.centroids.copy_(new_centroids)
         self.centroid_valid.copy_(new_valid)
+        self.stability_history = history
+        if epoch is not None:
+            self.last_epoch.fill_(int(epoch))
         self.cluster_epochs = torch.cat(
             [self.cluster_epochs, self.last_epoch.reshape(1).to(self.cluster_epochs)]
         )
 
     def labels(self, indices: Tensor) -> Tensor:
-        """Pseudo-labels ``(N,)`` of the samples ``indices`` ``(N,)``; ``-1`` where none yet."""
+        """Pseudo-labels ``(N,)`` int64 of the samples ``indices`` ``(N,)``; ``-1`` where none
+        yet (a local lookup on every rank)."""
         if not isinstance(indices, Tensor):
             raise TypeError(f"indices must be an integer tensor, got {type(indices).__name__}")
         if indices.dim() != 1:
             raise ValueError(f"indices must be (N,), got {tuple(indices.shape)}")
         self._check_indices(indices, indices.shape[0])
-        return self.assignments[indices.to(self.assignments.device)].clone()
+        return self.assignments[indices.to(self.assignments.device)].long()
 
     def _check_indices(self, indices: Tensor, n: int) -> None:
         check_labels("indices", indices, n)
@@ -274,6 +317,19 @@ class EvolvingFeatureClustering(nn.Module):
             raise ValueError(
                 f"indices must lie in [0, {self.num_samples}), got out-of-range values"
             )
+
+    def _any_seen(self) -> bool:
+        seen = self.seen.any().reshape(1).to(torch.int32)
+        return bool((distributed.all_reduce_(seen) if self.sharded else seen) > 0)
+
+    def _gather_blocks(self, block: Tensor) -> Tensor:
+        """Every rank's block of labels, concatenated into ``(num_samples,)``."""
+        if not self.sharded:
+            return block
+        size = math.ceil(self.num_samples / self.shard_count)
+        padded = torch.full((size,), -1, dtype=block.dtype, device=block.device)
+        padded[: block.shape[0]] = block
+        return distributed.gather_concat(padded)[: self.num_samples]
 
     def plot_stability(self, ax: Any = None) -> Any:
         """Plot the ARI of each re-clustering against its epoch (the paper's Fig. 7).
@@ -302,24 +358,26 @@ class EvolvingFeatureClustering(nn.Module):
         ax.grid(alpha=0.3)
         return ax
 
-    def _kmeans(self, features: Tensor) -> tuple[Tensor, Tensor]:
-        num = min(self.num_clusters, features.shape[0])
+    def _kmeans(self, points: Points) -> tuple[Tensor, Tensor]:
+        """Centroids ``(k, D)`` (the same on every rank) and this rank's labels."""
+        num = min(self.num_clusters, points.total)
         backend = self.backend
         if backend == "auto":
-            backend = "torch" if features.is_cuda else "faiss"
-        generator = torch.Generator(device=features.device).manual_seed(self.seed)
+            backend = "torch" if self.sharded or points.device.type == "cuda" else "faiss"
+        generator = torch.Generator(device=points.device).manual_seed(self.seed)
         best: tuple[Tensor, Tensor] | None = None
         best_inertia = math.inf
         for _ in range(self.n_init):
-            initial = kmeans_plus_plus(features, num, generator)
+            initial = seed(points, num, generator)
             if backend == "faiss":
-                centroids, labels = kmeans_faiss(features, initial, self.niter)
+                rows = torch.cat([chunk for _, chunk in points.chunks()])
+                centroids, labels = kmeans_faiss(rows, initial, self.niter)
             else:
-                centroids, labels = kmeans_torch(features, initial, self.niter)
+                centroids, labels = lloyd(points, initial, self.niter)
             if self.n_init == 1:
                 return centroids, labels
-            point_norms = (features * features).sum(1)
-            inertia = float(_assign(features, point_norms, centroids, accumulate=False)[1].sum())
+            distances = assign(points, centroids, accumulate=False)[1]
+            inertia = float(points.all_reduce(distances.double().sum().reshape(1)))
             if inertia < best_inertia:
                 best, best_inertia = (centroids, labels), inertia
         assert best is not None
@@ -349,6 +407,16 @@ class EvolvingFeatureClustering(nn.Module):
     def _load_from_state_dict(
         self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any
     ) -> None:
+        layout = state_dict.get(prefix + "shard_layout")
+        if layout is not None and not torch.equal(layout.cpu(), self.shard_layout.cpu()):
+            rank, count = layout.tolist()
+            raise RuntimeError(
+                f"this EFC state is block {rank} of a bank sharded over {count} rank(s), but "
+                f"this EFC is block {self.shard_rank} of {self.shard_count}: resume on the "
+                "same world size (labels and centroids are the same on every rank; to resume "
+                "elsewhere, load the state without bank, seen and shard_layout, with "
+                "strict=False: the bank refills as training writes it)"
+            )
         # the histories grow with training: take the checkpoint's length before copying
         for name in ("stability_history", "cluster_epochs"):
             incoming = state_dict.get(prefix + name)
@@ -357,170 +425,33 @@ class EvolvingFeatureClustering(nn.Module):
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def extra_repr(self) -> str:
+        shards = f", shard {self.shard_rank} of {self.shard_count}" if self.sharded else ""
         return (
             f"num_samples={self.num_samples}, dim={self.dim}, num_clusters={self.num_clusters}, "
             f"warmup_epochs={self.warmup_epochs}, every={self.every}, backend={self.backend!r}, "
-            f"niter={self.niter}, n_init={self.n_init}"
+            f"niter={self.niter}, n_init={self.n_init}{shards}"
         )
 
 
-def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
-    """k-means with `faiss.Kmeans` on every row of ``features`` ``(n, D)``.
-
-    Parameters
-    ----------
-    features : Tensor
-        ``(n, D)`` points.
-    initial : Tensor
-        ``(k, D)`` initial centroids (e.g. from `kmeans_plus_plus`).
-    niter : int
-        Lloyd iterations.
-
-    Returns
-    -------
-    centroids : Tensor
-        ``(k, D)`` float32, on the device of ``features``.
-    labels : Tensor
-        ``(n,)`` int64 index of the nearest centroid.
-    """
-    try:
-        import faiss
-    except ImportError as error:  # pragma: no cover - faiss-cpu is a core dependency
-        raise ImportError("the faiss backend needs faiss: pip install faiss-cpu") from error
-    points = np.ascontiguousarray(features.detach().float().cpu().numpy())
-    n, dim = points.shape
-    num_clusters = initial.shape[0]
-    kmeans = faiss.Kmeans(
-        dim,
-        num_clusters,
-        niter=niter,
-        verbose=False,
-        # train on every point: faiss subsamples to max_points_per_centroid * k otherwise
-        max_points_per_centroid=math.ceil(n / num_clusters) + 1,
-        min_points_per_centroid=1,
-    )
-    kmeans.train(points, init_centroids=np.ascontiguousarray(initial.float().cpu().numpy()))
-    _, labels = kmeans.index.search(points, 1)
-    centroids = torch.from_numpy(kmeans.centroids.copy()).to(features.device)
-    return centroids, torch.from_numpy(labels[:, 0].astype(np.int64)).to(features.device)
-
-
-@torch.no_grad()
-def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
-    """Lloyd's k-means in torch, on the device of ``features`` ``(n, D)``.
-
-    Each iteration is one pass over the data in chunks: the assignment
-    (nearest centroid by one matmul) and the centroid sums (a one-hot matmul) of a
-    chunk are computed while it is in cache. An empty cluster is re-seeded
-    with the point farthest from its centroid.
-
-    Parameters
-    ----------
-    features : Tensor
-        ``(n, D)`` points.
-    initial : Tensor
-        ``(k, D)`` initial centroids (e.g. from `kmeans_plus_plus`).
-    niter : int
-        Lloyd iterations.
-
-    Returns
-    -------
-    centroids : Tensor
-        ``(k, D)`` float32.
-    labels : Tensor
-        ``(n,)`` int64 index of the nearest centroid.
-    """
-    points = features.float()
-    point_norms = (points * points).sum(1)
-    centroids = initial.float().to(points.device)
-    for _ in range(niter):
-        labels, distances, sums, counts = _assign(points, point_norms, centroids, accumulate=True)
-        empty = (counts == 0).nonzero().squeeze(1)
-        if empty.numel():
-            far = distances.topk(empty.numel()).indices
-            sums[empty], counts[empty] = points[far], 1.0
-        centroids = sums / counts.unsqueeze(1)
-    labels, _, _, _ = _assign(points, point_norms, centroids, accumulate=False)
-    return centroids, labels
-
-
-def _assign(
-    points: Tensor, point_norms: Tensor, centroids: Tensor, accumulate: bool
-) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """Nearest centroid and squared distance of every point, chunk by chunk.
-
-    With ``accumulate``, also the per-cluster sums ``(k, D)`` and counts ``(k,)``
-    of the points, by a one-hot matmul on each chunk while it is in cache.
-    """
-    k = centroids.shape[0]
-    centroid_norms = (centroids * centroids).sum(1)
-    labels = torch.empty(points.shape[0], dtype=torch.long, device=points.device)
-    distances = torch.empty(points.shape[0], dtype=points.dtype, device=points.device)
-    sums = torch.zeros_like(centroids)
-    counts = torch.zeros(k, dtype=points.dtype, device=points.device)
-    for start in range(0, points.shape[0], _CHUNK_ROWS):
-        stop = min(start + _CHUNK_ROWS, points.shape[0])
-        chunk = points[start:stop]
-        # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
-        partial = torch.addmm(centroid_norms, chunk, centroids.T, alpha=-2.0)
-        best, nearest = partial.min(dim=1)
-        labels[start:stop] = nearest
-        distances[start:stop] = (best + point_norms[start:stop]).clamp(min=0)
-        if accumulate:
-            one_hot = torch.nn.functional.one_hot(nearest, k).to(points.dtype)
-            sums.addmm_(one_hot.T, chunk)
-            counts += one_hot.sum(0)
-    return labels, distances, sums, counts
-
-
-@torch.no_grad()
-def kmeans_plus_plus(features: Tensor, num_clusters: int, generator: torch.Generator) -> Tensor:
-    """Greedy k-means++ seeding of ``(num_clusters, D)`` centroids from ``features`` ``(n, D)``.
-
-    The first centroid is a uniformly drawn point. Each next one is the best of
-    ``2 + ln(num_clusters)`` candidates drawn with probability proportional to
-    the squared distance to the nearest centroid so far: the candidate that
-    lowers the total squared distance most (as scikit-learn seeds). Plain
-    k-means++ with one draw per step often splits a large cluster and merges two
-    small ones when the cluster sizes are long-tailed.
-    """
-    points = features.float()
-    n = points.shape[0]
-    point_norms = (points * points).sum(1)
-    num_candidates = 2 + int(math.log(num_clusters))
-    first = torch.randint(n, (1,), generator=generator, device=generator.device).to(points.device)
-    centroids = [points[first[0]]]
-
-    def squared_distances_to(candidates: Tensor) -> Tensor:  # (c, D) -> (c, n)
-        cross = candidates @ points.T
-        return (point_norms - 2 * cross + (candidates * candidates).sum(1, keepdim=True)).clamp(
-            min=0
-        )
-
-    closest = squared_distances_to(centroids[0].unsqueeze(0))[0]
-    for _ in range(1, num_clusters):
-        cumulative = closest.double().cumsum(0)
-        if float(cumulative[-1]) <= 0:  # every point coincides with a centroid: duplicates
-            picks = torch.randint(
-                n, (num_candidates,), generator=generator, device=generator.device
-            )
-        else:  # inverse-CDF draws: torch.multinomial is limited to 2^24 categories
-            uniform = torch.rand(
-                num_candidates, generator=generator, device=generator.device, dtype=torch.float64
-            )
-            picks = torch.searchsorted(cumulative, uniform.to(points.device) * cumulative[-1])
-        candidates = points[picks.to(points.device).clamp(max=n - 1)]
-        potentials = torch.minimum(closest, squared_distances_to(candidates))  # (c, n)
-        best = int(potentials.double().sum(1).argmin())
-        centroids.append(candidates[best])
-        closest = potentials[best]
-    return torch.stack(centroids)
-
-
-def _adjusted_rand_index(first: Tensor, second: Tensor) -> float:
-    """sklearn's ARI of two labelings of the same samples (1.0 when there are none)."""
+def adjusted_rand_index(first: Tensor, second: Tensor) -> float:
+    """The adjusted Rand index of two labelings of the same samples (1.0 when there are none),
+    from their contingency table in exact integer arithmetic (as scikit-learn computes it)."""
     if first.numel() == 0:
         return 1.0
-    from sklearn.metrics import adjusted_rand_score
-
-    return float(adjusted_rand_score(first.cpu().numpy(), second.cpu().numpy()))
+    a, b = first.long(), second.long()
+    a_ids, a = torch.unique(a, return_inverse=True)
+    b_ids, b = torch.unique(b, return_inverse=True)
+    table = torch.bincount(a * len(b_ids) + b, minlength=len(a_ids) * len(b_ids))
+    table = table.view(len(a_ids), len(b_ids)).tolist()
+    n = int(first.numel())
+    squares = sum(cell * cell for row in table for cell in row)
+    row_sums = [sum(row) for row in table]
+    column_sums = [sum(column) for column in zip(*table, strict=True)]
+    # pair counts: same cluster in both (tp), in one only (fp, fn), in neither (tn)
+    tp = squares - n
+    fp = sum(cell * column_sums[j] for row in table for j, cell in enumerate(row)) - squares
+    fn = sum(cell * row_sums[i] for i, row in enumerate(table) for cell in row) - squares
+    tn = n * n - fp - fn - squares
+    if fn == 0 and fp == 0:
+        return 1.0
+    return 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))

@@ -22,7 +22,15 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 
-__all__ = ["broadcast_", "gather_concat", "gather_with_grad", "local_offset", "rank", "world_size"]
+__all__ = [
+    "all_reduce_",
+    "broadcast_",
+    "gather_concat",
+    "gather_with_grad",
+    "local_offset",
+    "rank",
+    "world_size",
+]
 
 
 def _active() -> bool:
@@ -114,4 +122,12 @@ def broadcast_(tensor: Tensor, src: int = 0) -> Tensor:
     """Overwrite ``tensor`` in place with rank ``src``'s; returns it."""
     if world_size() > 1:
         dist.broadcast(tensor, src=src)
+    return tensor
+
+
+@torch.no_grad()
+def all_reduce_(tensor: Tensor) -> Tensor:
+    """Overwrite ``tensor`` in place with its sum over the ranks; returns it."""
+    if world_size() > 1:
+        dist.all_reduce(tensor)
     return tensor

@@ -88,13 +88,17 @@ class LongTailObjective(nn.Module):
         an `AttributeHeads` instance: use it (shared with the predictor that owns it);
         ``False``: none.
     efc_backend : str
-        EFC's k-means backend (``"faiss"``, ``"torch"`` or ``"auto"``).
+        EFC's k-means backend (``"auto"``, ``"faiss"`` or ``"torch"``; see
+        `EvolvingFeatureClustering`).
     efc_seed : int
         Seed of EFC's k-means++ initialisation.
     efc_bank_dtype : torch.dtype
         Of EFC's memory bank, ``num_samples × D`` values held on the device and saved in
         every checkpoint (``torch.float16`` or ``torch.bfloat16`` halve it; k-means runs in
         float32 either way).
+    efc_sharded : bool or None
+        EFC's ``sharded``: under ``torch.distributed`` (``None``, the default) each rank
+        holds ``num_samples / world_size`` rows of the bank and k-means runs on every rank.
     efc_normalize : bool
         Cluster the L2-normalised embeddings (the cosine geometry that AMCL and FDCL
         compare) instead of the raw ones (``False``, the paper's memory bank of encoded
@@ -141,10 +145,11 @@ class LongTailObjective(nn.Module):
         queue_size: int = 4096,
         num_negatives: int = 256,
         attribute_heads: bool | AttributeHeads = True,
-        efc_backend: str = "faiss",
+        efc_backend: str = "auto",
         efc_seed: int = 0,
         efc_bank_dtype: torch.dtype = torch.float32,
         efc_normalize: bool = False,
+        efc_sharded: bool | None = None,
         fdcl_during_warmup: bool = False,
         fdcl_view: str = "online",
         projection_dim: int | None = None,
@@ -184,12 +189,13 @@ class LongTailObjective(nn.Module):
         self.efc = EvolvingFeatureClustering(
             num_samples,
             self.dim,
-            num_clusters,
-            warmup_epochs,
-            recluster_every,
-            efc_backend,
+            num_clusters=num_clusters,
+            warmup_epochs=warmup_epochs,
+            every=recluster_every,
+            backend=efc_backend,
             seed=efc_seed,
             bank_dtype=efc_bank_dtype,
+            sharded=efc_sharded,
         )
         if isinstance(attribute_heads, AttributeHeads):
             self.attribute_head: AttributeHeads | None = attribute_heads

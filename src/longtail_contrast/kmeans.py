@@ -1,0 +1,315 @@
+r"""k-means for EFC: greedy k-means++ seeding and Lloyd's algorithm over points that may be
+sharded across ``torch.distributed`` ranks, and faiss's k-means for one process.
+
+The points of one k-means are `Points`: the selected rows of a tensor (EFC's memory bank),
+read in float32 chunks so that a float16 bank is never copied whole to float32. Ranks hold
+contiguous blocks of one global order (rank 0's rows first), and every sum over the points
+(cluster sums and counts, the seeding's potentials) is a local sum followed by an all-reduce,
+so every rank computes the same centroids as one process holding all the rows. On one process
+the all-reduce is the identity and this is plain chunked k-means.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from . import distributed
+
+__all__ = ["Points", "kmeans_faiss", "kmeans_plus_plus", "kmeans_torch", "lloyd", "seed"]
+
+_CHUNK_ROWS = 65536
+
+
+class Points:
+    """The points of one k-means on this rank: the rows of ``data`` where ``rows`` is True.
+
+    Parameters
+    ----------
+    data : Tensor
+        ``(R, D)`` any floating dtype; never copied whole (chunks of 65,536 rows are read in
+        float32).
+    rows : Tensor, optional
+        ``(R,)`` bool, the rows that are points; ``None``: every row.
+    sharded : bool
+        The points are this rank's block of a global set spread over every rank of
+        ``torch.distributed`` (rank order = global order); ``False``: these are all the points.
+
+    Attributes
+    ----------
+    count : int
+        This rank's points.
+    total : int
+        Every rank's points.
+    offset : int
+        Global position of this rank's first point.
+    norms : Tensor
+        ``(count,)`` float32 squared norms.
+    """
+
+    def __init__(self, data: Tensor, rows: Tensor | None = None, *, sharded: bool = False) -> None:
+        self.data = data
+        self.rows = None if rows is None or bool(rows.all()) else rows
+        self.sharded = sharded and distributed.world_size() > 1
+        self.count = int(data.shape[0] if self.rows is None else self.rows.sum())
+        counts = [self.count]
+        if self.sharded:
+            local = torch.tensor([self.count], dtype=torch.long, device=data.device)
+            counts = [int(c) for c in distributed.gather_concat(local)]
+        self.counts = counts
+        self.offset = sum(counts[: distributed.rank()]) if self.sharded else 0
+        self.total = sum(counts)
+        self.norms = torch.empty(self.count, device=data.device)
+        for where, chunk in self.chunks():
+            self.norms[where] = (chunk * chunk).sum(1)
+        self._row_of: Tensor | None = None
+
+    @property
+    def dim(self) -> int:
+        return self.data.shape[1]
+
+    @property
+    def device(self) -> torch.device:
+        return self.data.device
+
+    def chunks(self) -> Iterator[tuple[slice, Tensor]]:
+        """``(positions, (m, D) float32)`` over this rank's points, in order."""
+        position = 0
+        for start in range(0, self.data.shape[0], _CHUNK_ROWS):
+            block = self.data[start : start + _CHUNK_ROWS]
+            if self.rows is not None:
+                block = block[self.rows[start : start + _CHUNK_ROWS]]
+            if block.shape[0]:
+                yield slice(position, position + block.shape[0]), block.float()
+                position += block.shape[0]
+
+    def all_reduce(self, tensor: Tensor) -> Tensor:
+        """``tensor`` summed over the ranks holding points, in place; returns it."""
+        return distributed.all_reduce_(tensor) if self.sharded else tensor
+
+    def at(self, positions: Tensor) -> Tensor:
+        """``(m, D)`` float32 points at global ``positions`` ``(m,)``, on every rank."""
+        local = positions.to(self.device) - self.offset
+        mine = (local >= 0) & (local < self.count)
+        picked = torch.zeros(positions.shape[0], self.dim, device=self.device)
+        if bool(mine.any()):
+            if self.rows is not None and self._row_of is None:
+                self._row_of = self.rows.nonzero().squeeze(1)
+            rows = local[mine] if self._row_of is None else self._row_of[local[mine]]
+            picked[mine] = self.data[rows].float()
+        return self.all_reduce(picked)  # one owner per point: the sum is a copy
+
+    def squared_distances(self, centres: Tensor) -> Tensor:
+        """``(c, count)`` squared distances from ``centres`` ``(c, D)`` to this rank's points."""
+        out = torch.empty(centres.shape[0], self.count, device=self.device)
+        centre_norms = (centres * centres).sum(1, keepdim=True)
+        for where, chunk in self.chunks():
+            cross = centres @ chunk.T
+            out[:, where] = (self.norms[where] - 2 * cross + centre_norms).clamp(min=0)
+        return out
+
+    def farthest(self, distances: Tensor, count: int) -> Tensor:
+        """Global positions of the ``count`` points with the largest ``distances`` ``(count,)``
+        (this rank's), farthest first."""
+        values, where = distances.topk(min(count, self.count))
+        if not self.sharded:
+            return where
+        values = distributed.gather_concat(values)
+        positions = distributed.gather_concat(where + self.offset)
+        return positions[values.topk(count).indices]
+
+
+def assign(
+    points: Points, centroids: Tensor, *, accumulate: bool
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    r"""Nearest centroid of every point, $\operatorname{argmin}_j \|f_i - \mu_j\|^2$, chunk by
+    chunk.
+
+    Returns
+    -------
+    labels : Tensor
+        ``(count,)`` int64, this rank's points.
+    distances : Tensor
+        ``(count,)`` float32 squared distance to the nearest centroid.
+    sums, counts : Tensor
+        ``(k, D)`` and ``(k,)`` float64 per-cluster sums and sizes over every rank's points
+        (zeros without ``accumulate``).
+    """
+    k = centroids.shape[0]
+    centroid_norms = (centroids * centroids).sum(1)
+    labels = torch.empty(points.count, dtype=torch.long, device=points.device)
+    distances = torch.empty(points.count, device=points.device)
+    sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
+    counts = torch.zeros(k, dtype=torch.float64, device=points.device)
+    for where, chunk in points.chunks():
+        # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
+        partial = torch.addmm(centroid_norms, chunk, centroids.T, alpha=-2.0)
+        best, nearest = partial.min(dim=1)
+        labels[where] = nearest
+        distances[where] = (best + points.norms[where]).clamp(min=0)
+        if accumulate:
+            one_hot = torch.nn.functional.one_hot(nearest, k).to(chunk.dtype)
+            sums += (one_hot.T @ chunk).double()
+            counts += torch.bincount(nearest, minlength=k).double()
+    if accumulate:
+        points.all_reduce(sums)
+        points.all_reduce(counts)
+    return labels, distances, sums, counts
+
+
+@torch.no_grad()
+def lloyd(points: Points, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
+    r"""Lloyd's k-means: ``niter`` rounds of assignment and $\mu_j = \frac{1}{|C_j|}\sum_{f_i
+    \in C_j} f_i$ (sums in float64), an empty cluster re-seeded with the point farthest from
+    its centroid.
+
+    Returns
+    -------
+    centroids : Tensor
+        ``(k, D)`` float32, the same on every rank.
+    labels : Tensor
+        ``(count,)`` int64 nearest centroid of this rank's points.
+    """
+    centroids = initial.float().to(points.device)
+    for _ in range(niter):
+        _, distances, sums, counts = assign(points, centroids, accumulate=True)
+        empty = (counts == 0).nonzero().squeeze(1)
+        if empty.numel():
+            far = points.farthest(distances, empty.numel())
+            sums[empty], counts[empty] = points.at(far).double(), 1.0
+        centroids = (sums / counts.unsqueeze(1)).float()
+    return centroids, assign(points, centroids, accumulate=False)[0]
+
+
+@torch.no_grad()
+def seed(points: Points, num_clusters: int, generator: torch.Generator) -> Tensor:
+    """Greedy k-means++ seeding of ``(num_clusters, D)`` float32 centroids.
+
+    The first centroid is a uniformly drawn point. Each next one is the best of
+    ``2 + ln(num_clusters)`` candidates drawn with probability proportional to the squared
+    distance to the nearest centroid so far: the candidate that lowers the total squared
+    distance most (as scikit-learn seeds). Plain k-means++ with one draw per step often splits
+    a large cluster and merges two small ones when the cluster sizes are long-tailed. Draws
+    are inverse-CDF searches in the global order (rank 0's points first), so they do not
+    depend on how the points are sharded.
+    """
+    device = generator.device
+    num_candidates = 2 + int(math.log(num_clusters))
+    first = torch.randint(points.total, (1,), generator=generator, device=device)
+    centroids = [points.at(first)[0]]
+    closest = points.squared_distances(centroids[0].unsqueeze(0))[0]
+    for _ in range(1, num_clusters):
+        cumulative = closest.double().cumsum(0)
+        totals = torch.zeros(len(points.counts), dtype=torch.float64, device=points.device)
+        if points.count:
+            totals[distributed.rank() if points.sharded else 0] = cumulative[-1]
+        ends = points.all_reduce(totals).cumsum(0)  # each rank's end in the global cumulative
+        if float(ends[-1]) <= 0:  # every point coincides with a centroid: duplicates
+            picks = torch.randint(
+                points.total, (num_candidates,), generator=generator, device=device
+            )
+        else:
+            uniform = torch.rand(
+                num_candidates, generator=generator, device=device, dtype=torch.float64
+            )
+            picks = _inverse_cdf(points, cumulative, ends, uniform.to(points.device) * ends[-1])
+        candidates = points.at(picks.to(points.device).clamp(max=points.total - 1))
+        potentials = torch.minimum(closest, points.squared_distances(candidates))  # (c, count)
+        best = int(points.all_reduce(potentials.double().sum(1)).argmin())
+        centroids.append(candidates[best])
+        closest = potentials[best]
+    return torch.stack(centroids)
+
+
+def _inverse_cdf(points: Points, cumulative: Tensor, ends: Tensor, targets: Tensor) -> Tensor:
+    """Global positions of the first point whose global cumulative potential reaches each of
+    ``targets``; the owning rank finds it in its ``cumulative`` and the others add 0."""
+    holding = (torch.tensor(points.counts, device=points.device) > 0).nonzero().squeeze(1)
+    # the ranks' ends rise; among the ranks that hold points, the first that reaches the target
+    owner = holding[torch.searchsorted(ends[holding], targets).clamp(max=holding.numel() - 1)]
+    me = distributed.rank() if points.sharded else 0
+    picks = torch.zeros(targets.shape[0], dtype=torch.long, device=points.device)
+    mine = owner == me
+    if bool(mine.any()):
+        start = ends[me - 1] if me > 0 else ends.new_zeros(())
+        local = torch.searchsorted(start + cumulative, targets[mine])
+        picks[mine] = points.offset + local.clamp(max=points.count - 1)
+    return points.all_reduce(picks)
+
+
+def kmeans_plus_plus(features: Tensor, num_clusters: int, generator: torch.Generator) -> Tensor:
+    """Greedy k-means++ seeding of ``(num_clusters, D)`` float32 centroids from ``features``
+    ``(n, D)`` (one process; see `seed`)."""
+    return seed(Points(features), num_clusters, generator)
+
+
+def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
+    """Lloyd's k-means in torch, on the device of ``features`` ``(n, D)`` (one process).
+
+    Each iteration is one pass over the data in chunks: the assignment (nearest centroid by
+    one matmul) and the centroid sums (a one-hot matmul) of a chunk are computed while it is in
+    cache. An empty cluster is re-seeded with the point farthest from its centroid.
+
+    Parameters
+    ----------
+    features : Tensor
+        ``(n, D)`` points, any floating dtype (read in float32 chunks).
+    initial : Tensor
+        ``(k, D)`` initial centroids (e.g. from `kmeans_plus_plus`).
+    niter : int
+        Lloyd iterations.
+
+    Returns
+    -------
+    centroids : Tensor
+        ``(k, D)`` float32.
+    labels : Tensor
+        ``(n,)`` int64 index of the nearest centroid.
+    """
+    return lloyd(Points(features), initial, niter)
+
+
+def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
+    """k-means with `faiss.Kmeans` on every row of ``features`` ``(n, D)`` (one process; faiss
+    needs a float32 copy of the rows).
+
+    Parameters
+    ----------
+    features : Tensor
+        ``(n, D)`` points.
+    initial : Tensor
+        ``(k, D)`` initial centroids (e.g. from `kmeans_plus_plus`).
+    niter : int
+        Lloyd iterations.
+
+    Returns
+    -------
+    centroids : Tensor
+        ``(k, D)`` float32, on the device of ``features``.
+    labels : Tensor
+        ``(n,)`` int64 index of the nearest centroid.
+    """
+    try:
+        import faiss
+    except ImportError as error:  # pragma: no cover - faiss-cpu is a core dependency
+        raise ImportError("the faiss backend needs faiss: pip install faiss-cpu") from error
+    points = np.ascontiguousarray(features.detach().float().cpu().numpy())
+    n, dim = points.shape
+    num_clusters = initial.shape[0]
+    kmeans = faiss.Kmeans(
+        dim,
+        num_clusters,
+        niter=niter,
+        verbose=False,
+        # train on every point: faiss subsamples to max_points_per_centroid * k otherwise
+        max_points_per_centroid=math.ceil(n / num_clusters) + 1,
+        min_points_per_centroid=1,
+    )
+    kmeans.train(points, init_centroids=np.ascontiguousarray(initial.float().cpu().numpy()))
+    _, labels = kmeans.index.search(points, 1)
+    centroids = torch.from_numpy(kmeans.centroids.copy()).to(features.device)
+    return centroids, torch.from_numpy(labels[:, 0].astype(np.int64)).to(features.device)
