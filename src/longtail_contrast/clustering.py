@@ -370,8 +370,7 @@ class EvolvingFeatureClustering(nn.Module):
         for _ in range(self.n_init):
             initial = seed(points, num, generator)
             if backend == "faiss":
-                rows = torch.cat([chunk for _, chunk in points.chunks()])
-                centroids, labels = kmeans_faiss(rows, initial, self.niter)
+                centroids, labels = kmeans_faiss(points.gather(), initial, self.niter)
             else:
                 centroids, labels = lloyd(points, initial, self.niter)
             if self.n_init == 1:

@@ -22,7 +22,7 @@ from . import distributed
 
 __all__ = ["Points", "kmeans_faiss", "kmeans_plus_plus", "kmeans_torch", "lloyd", "seed"]
 
-_CHUNK_ROWS = 65536
+_CHUNK_ROWS = 8192  # 4 MiB of float32 at D = 128: a chunk stays in cache between its two matmuls
 
 
 class Points:
@@ -31,7 +31,7 @@ class Points:
     Parameters
     ----------
     data : Tensor
-        ``(R, D)`` any floating dtype; never copied whole (chunks of 65,536 rows are read in
+        ``(R, D)`` any floating dtype; never copied whole (chunks of 8,192 rows are read in
         float32).
     rows : Tensor, optional
         ``(R,)`` bool, the rows that are points; ``None``: every row.
@@ -53,9 +53,10 @@ class Points:
 
     def __init__(self, data: Tensor, rows: Tensor | None = None, *, sharded: bool = False) -> None:
         self.data = data
-        self.rows = None if rows is None or bool(rows.all()) else rows
+        # the data row of each point, or None when every row is one
+        self._row_of = None if rows is None or bool(rows.all()) else rows.nonzero().squeeze(1)
         self.sharded = sharded and distributed.world_size() > 1
-        self.count = int(data.shape[0] if self.rows is None else self.rows.sum())
+        self.count = int(data.shape[0] if self._row_of is None else self._row_of.numel())
         counts = [self.count]
         if self.sharded:
             local = torch.tensor([self.count], dtype=torch.long, device=data.device)
@@ -63,10 +64,15 @@ class Points:
         self.counts = counts
         self.offset = sum(counts[: distributed.rank()]) if self.sharded else 0
         self.total = sum(counts)
+        # chunks are read into these buffers: a new chunk-sized tensor per read would cost
+        # the allocator (page faults) several times the copy itself
+        size = (min(_CHUNK_ROWS, max(self.count, 1)), data.shape[1])
+        direct = data.dtype == torch.float32 and self._row_of is None
+        self._buffer = None if direct else torch.empty(size, device=data.device)
+        self._staging = None if self._row_of is None else data.new_empty(size)
         self.norms = torch.empty(self.count, device=data.device)
         for where, chunk in self.chunks():
             self.norms[where] = (chunk * chunk).sum(1)
-        self._row_of: Tensor | None = None
 
     @property
     def dim(self) -> int:
@@ -77,15 +83,27 @@ class Points:
         return self.data.device
 
     def chunks(self) -> Iterator[tuple[slice, Tensor]]:
-        """``(positions, (m, D) float32)`` over this rank's points, in order."""
-        position = 0
-        for start in range(0, self.data.shape[0], _CHUNK_ROWS):
-            block = self.data[start : start + _CHUNK_ROWS]
-            if self.rows is not None:
-                block = block[self.rows[start : start + _CHUNK_ROWS]]
-            if block.shape[0]:
-                yield slice(position, position + block.shape[0]), block.float()
-                position += block.shape[0]
+        """``(positions, (m, D) float32)`` over this rank's points, in order. The chunk is a
+        buffer that the next one overwrites."""
+        for start in range(0, self.count, _CHUNK_ROWS):
+            where = slice(start, min(start + _CHUNK_ROWS, self.count))
+            if self._row_of is not None:
+                picked = self._staging[: where.stop - start]
+                yield (
+                    where,
+                    self._buffer[: where.stop - start].copy_(
+                        torch.index_select(self.data, 0, self._row_of[where], out=picked)
+                    ),
+                )
+            elif self._buffer is not None:
+                yield where, self._buffer[: where.stop - start].copy_(self.data[where])
+            else:
+                yield where, self.data[where]
+
+    def gather(self) -> Tensor:
+        """``(count, D)`` float32 copy of this rank's points (for faiss)."""
+        rows = self.data if self._row_of is None else self.data[self._row_of]
+        return rows.float()
 
     def all_reduce(self, tensor: Tensor) -> Tensor:
         """``tensor`` summed over the ranks holding points, in place; returns it."""
@@ -97,8 +115,6 @@ class Points:
         mine = (local >= 0) & (local < self.count)
         picked = torch.zeros(positions.shape[0], self.dim, device=self.device)
         if bool(mine.any()):
-            if self.rows is not None and self._row_of is None:
-                self._row_of = self.rows.nonzero().squeeze(1)
             rows = local[mine] if self._row_of is None else self._row_of[local[mine]]
             picked[mine] = self.data[rows].float()
         return self.all_reduce(picked)  # one owner per point: the sum is a copy
