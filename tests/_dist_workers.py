@@ -311,13 +311,13 @@ def shard_batch(world: int, rank: int, epoch: int, call: int) -> tuple[torch.Ten
     return EFC_CENTERS[efc_blob(indices, epoch)] + noise, indices
 
 
-def make_sharded_efc(world: int, sharded: bool | None = None) -> Any:
+def make_sharded_efc(world: int, sharded: bool | None = None, backend: str = "auto") -> Any:
     """EFC with the defaults under torch.distributed (sharded, backend "auto" = torch)."""
     from longtail_contrast.clustering import EvolvingFeatureClustering
 
     return EvolvingFeatureClustering(
         SHARD_NUM_SAMPLES, EFC_DIM, num_clusters=EFC_CLUSTERS, warmup_epochs=1, every=1,
-        seed=3, sharded=sharded, **SHARD_SETTINGS[world],
+        seed=3, sharded=sharded, backend=backend, **SHARD_SETTINGS[world],
     )  # fmt: skip
 
 
@@ -340,7 +340,13 @@ def shard_worker(rank: int, world: int) -> dict[str, Any]:
         other_rank_error = ""
     except RuntimeError as error:
         other_rank_error = str(error)
+    try:
+        make_sharded_efc(world, backend="faiss")
+        faiss_error = ""
+    except ValueError as error:
+        faiss_error = str(error)
     return {
+        "faiss_error": faiss_error,
         "epochs": epochs,
         "shard": (efc.shard_start, efc.bank.shape[0]),
         "bank_bytes": efc.bank.numel() * efc.bank.element_size(),

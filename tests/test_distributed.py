@@ -549,6 +549,7 @@ def test_sharded_checkpoint_round_trips_per_rank_and_refuses_another_rank(
         assert_identical(
             result["state"]["shard_layout"], torch.tensor([rank, shard_world]), "layout"
         )
+        assert "backend='faiss' clusters in one process" in result["faiss_error"]
         message = result["other_rank_error"]
         assert f"block {(rank + 1) % shard_world} of a bank sharded over {shard_world}" in message
         assert "resume on the same world size" in message

@@ -7,8 +7,14 @@ import pytest
 import torch
 from torch import nn
 
-from longtail_contrast import AMCLLoss, AttributeHeads, FDCLLoss, attribute_loss
-from longtail_contrast.objective import LongTailObjective, agent_indices
+from longtail_contrast import (
+    AMCLLoss,
+    AttributeHeads,
+    FDCLLoss,
+    LongTailObjective,
+    agent_indices,
+    attribute_loss,
+)
 
 D = 8
 

@@ -7,9 +7,10 @@ from .augment import AttributeGuidedAugmenter, AugmentedView, Strategy
 from .capture import OutputCapture
 from .clustering import EvolvingFeatureClustering
 from .heads import AttributeHeads, AttributeOutput, attribute_loss
+from .indexing import AgentIndexMap, agent_indices
 from .losses import AMCLLoss, FDCLLoss, NegativeQueue
 from .momentum import CosineMomentumSchedule, MomentumEncoder
-from .objective import LongTailObjective, agent_indices
+from .objective import LongTailObjective
 from .samplers import PseudoLabelBalancedSampler
 
 try:  # one place for the version: pyproject.toml
@@ -19,6 +20,7 @@ except metadata.PackageNotFoundError:  # a source tree that is not installed
 
 __all__ = [
     "AMCLLoss",
+    "AgentIndexMap",
     "AttributeGuidedAugmenter",
     "AttributeHeads",
     "AttributeOutput",

@@ -32,7 +32,7 @@ from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss
 from .momentum import CosineMomentumSchedule, MomentumEncoder
 
-__all__ = ["LongTailObjective", "agent_indices"]
+__all__ = ["LongTailObjective"]
 
 REDUCTIONS = ("mean", "sum")
 FDCL_VIEWS = ("online", "key")
@@ -368,54 +368,3 @@ class LongTailObjective(nn.Module):
         """After epoch ``epoch`` (1-based count of finished epochs): EFC's schedule; returns
         whether it re-clustered."""
         return self.efc.step(epoch)
-
-
-def agent_indices(
-    batch: Tensor, scene_indices: Tensor, max_agents: int, valid: Tensor | None = None
-) -> Tensor:
-    """Stable dataset-wide ids for flat agents (PyG's ``batch`` convention).
-
-    Agent ``j`` of scene ``s`` (its position among the agents with ``batch == b`` for the
-    ``b`` with ``scene_indices[b] == s``) gets ``s * max_agents + j``: the same id in every
-    epoch as long as a scene lists its agents in the same order.
-
-    Parameters
-    ----------
-    batch : Tensor
-        ``(N,)`` int64 graph index of each agent, ``0 <= batch < B`` (PyG's ``data.batch``).
-    scene_indices : Tensor
-        ``(B,)`` int64 dataset index of each graph of the batch (e.g. ``data.idx``).
-    max_agents : int
-        An upper bound on the agents of one scene.
-    valid : Tensor, optional
-        ``(N,)`` bool; only valid agents are counted (so padding agents never shift ids); the
-        ids of invalid agents are ``-1``.
-
-    Returns
-    -------
-    Tensor
-        ``(N,)`` int64; use ``num_samples = num_scenes * max_agents`` for the objective.
-    """
-    if not isinstance(batch, Tensor) or batch.dim() != 1:
-        raise ValueError(f"batch must be an (N,) integer tensor, got {type(batch).__name__}")
-    n = batch.shape[0]
-    check_labels("batch", batch, n)
-    check_labels("scene_indices", scene_indices, scene_indices.shape[0])
-    if int(max_agents) < 1:
-        raise ValueError(f"max_agents must be >= 1, got {max_agents}")
-    mask = check_valid("valid", valid, (n,), batch.device)
-    if n and (int(batch.min()) < 0 or int(batch.max()) >= scene_indices.shape[0]):
-        raise ValueError(f"batch must lie in [0, {scene_indices.shape[0]}), the graphs given")
-    counted = mask.long()
-    # the position of each agent among the valid agents of its graph
-    order = torch.argsort(batch, stable=True)
-    running = counted[order].cumsum(0)
-    first = torch.zeros(scene_indices.shape[0], dtype=torch.long, device=batch.device)
-    sizes = torch.bincount(batch[mask], minlength=scene_indices.shape[0])
-    first[1:] = sizes.cumsum(0)[:-1]
-    position = torch.empty_like(batch)
-    position[order] = running - 1 - first[batch[order]]
-    if bool(mask.any()) and int(position[mask].max()) >= max_agents:
-        raise ValueError(f"a scene has more than max_agents={max_agents} valid agents")
-    ids = scene_indices.to(batch.device)[batch] * max_agents + position
-    return torch.where(mask, ids, torch.full_like(ids, -1))
