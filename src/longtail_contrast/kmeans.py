@@ -157,20 +157,21 @@ def assign(
     """
     k = centroids.shape[0]
     centroid_norms = (centroids * centroids).sum(1)
+    minus_twice = -2.0 * centroids.T  # a plain matmul and an add beat addmm for k ~ 5 columns
     labels = torch.empty(points.count, dtype=torch.long, device=points.device)
     distances = torch.empty(points.count, device=points.device)
     sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
+    chunk_sums = torch.empty(k, points.dim, device=points.device)
     counts = torch.zeros(k, dtype=torch.float64, device=points.device)
     for where, chunk in points.chunks():
         # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
-        partial = torch.addmm(centroid_norms, chunk, centroids.T, alpha=-2.0)
+        partial = (chunk @ minus_twice).add_(centroid_norms)
         best, nearest = partial.min(dim=1)
         labels[where] = nearest
         distances[where] = (best + points.norms[where]).clamp(min=0)
         if accumulate:
-            one_hot = torch.nn.functional.one_hot(nearest, k).to(chunk.dtype)
-            sums += (one_hot.T @ chunk).double()
-            counts += torch.bincount(nearest, minlength=k).double()
+            sums += chunk_sums.zero_().index_add_(0, nearest, chunk)
+            counts += torch.bincount(nearest, minlength=k)
     if accumulate:
         points.all_reduce(sums)
         points.all_reduce(counts)
@@ -267,8 +268,7 @@ def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
     """Lloyd's k-means in torch, on the device of ``features`` ``(n, D)`` (one process).
 
     Each iteration is one pass over the data in chunks: the assignment (nearest centroid by
-    one matmul) and the centroid sums (a one-hot matmul) of a chunk are computed while it is in
-    cache. An empty cluster is re-seeded with the point farthest from its centroid.
+    one matmul) and the centroid sums of a chunk are computed while it is in cache. An empty cluster is re-seeded with the point farthest from its centroid.
 
     Parameters
     ----------

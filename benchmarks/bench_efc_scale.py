@@ -1,0 +1,175 @@
+"""EFC at Argoverse 2 scale: re-clustering an 8,000,000 x 128 float16 bank (C = 5, 20 iterations)
+in one process and sharded over 2 gloo ranks of this machine, next to faiss on the same rows.
+
+Run: ``python benchmarks/bench_efc_scale.py`` (``--rows`` / ``--dim`` for other sizes) on an idle
+machine. The bank holds long-tailed Gaussian blobs, generated chunk by chunk from seeds, so every
+configuration clusters the same rows. Printed per configuration: the re-clustering's seconds
+(`EvolvingFeatureClustering.recluster`, k-means++ seeding included), its peak resident memory
+above what the process held before (the bank and the interpreter) as a multiple of the bank's
+bytes, and a digest of the labels, which must be the same everywhere. faiss (`faiss.Kmeans` on a
+float32 copy, from the same k-means++ seeds, 20 iterations) is timed on the same rows in the
+single process; its float32 copy is counted in its memory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import tempfile
+import threading
+import time
+from datetime import timedelta
+from pathlib import Path
+
+import torch
+
+from longtail_contrast import EvolvingFeatureClustering
+from longtail_contrast.clustering import adjusted_rand_index
+from longtail_contrast.kmeans import Points, kmeans_faiss, seed
+
+CLUSTERS, NITER, GENERATION_ROWS = 5, 20, 100_000
+
+
+class PeakMemory:
+    """Peak resident bytes of this process while the block runs, sampled every 5 ms."""
+
+    def __enter__(self) -> PeakMemory:
+        self.before = self.peak = _resident()
+        self._running = True
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+        self._thread.start()
+        return self
+
+    def _sample(self) -> None:
+        while self._running:
+            self.peak = max(self.peak, _resident())
+            time.sleep(0.005)
+
+    def __exit__(self, *exc: object) -> None:
+        self._running = False
+        self._thread.join()
+        self.peak = max(self.peak, _resident())
+
+
+def _resident() -> int:
+    with open("/proc/self/statm") as statm:
+        return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def fill(efc: EvolvingFeatureClustering, rows: int, dim: int) -> None:
+    """Write this EFC's block of the bank: chunk k of the global rows from seed k."""
+    centres = 4 * torch.randn(CLUSTERS, dim, generator=torch.Generator().manual_seed(0))
+    shares = torch.tensor([2.0**-c for c in range(CLUSTERS)])
+    start, stop = efc.shard_start, efc.shard_start + efc.bank.shape[0]
+    if start % GENERATION_ROWS:
+        raise ValueError(f"a rank's block must start at a multiple of {GENERATION_ROWS}")
+    for first in range(start, stop, GENERATION_ROWS):
+        generator = torch.Generator().manual_seed(1 + first // GENERATION_ROWS)
+        count = min(GENERATION_ROWS, rows - first)
+        truth = torch.multinomial(shares, count, replacement=True, generator=generator)
+        block = centres[truth] + torch.randn(count, dim, generator=generator)
+        efc.bank[first - start : first - start + count] = block.to(efc.bank.dtype)
+    efc.seen.fill_(True)  # written directly: `update` would all-gather every rank's rows
+
+
+def make(rows: int, dim: int) -> EvolvingFeatureClustering:
+    return EvolvingFeatureClustering(
+        rows, dim, num_clusters=CLUSTERS, warmup_epochs=0, niter=NITER, backend="torch",
+        bank_dtype=torch.float16,
+    )  # fmt: skip
+
+
+def timed_recluster(efc: EvolvingFeatureClustering) -> dict[str, float | str]:
+    with PeakMemory() as memory:
+        start = time.perf_counter()
+        efc.recluster(0)
+        seconds = time.perf_counter() - start
+    bank = efc.bank.numel() * efc.bank.element_size()
+    digest = hashlib.sha256(efc.assignments.numpy().tobytes()).hexdigest()[:16]
+    return {
+        "seconds": seconds,
+        "bank_gib": bank / 2**30,
+        "peak_over_bank": (memory.peak - memory.before) / bank + 1.0,
+        "labels": digest,
+        "sizes": str(efc.cluster_sizes.tolist()),
+    }
+
+
+def rank_main(rank: int, world: int, rows: int, dim: int, folder: str) -> None:
+    import torch.distributed as dist
+
+    torch.set_num_threads(1)
+    dist.init_process_group(
+        "gloo", init_method=f"file://{folder}/rendezvous", rank=rank, world_size=world,
+        timeout=timedelta(minutes=10),
+    )  # fmt: skip
+    efc = make(rows, dim)
+    fill(efc, rows, dim)
+    dist.barrier()
+    result = timed_recluster(efc)
+    dist.destroy_process_group()
+    Path(folder, f"rank{rank}.json").write_text(json.dumps(result))
+
+
+def line(name: str, result: dict) -> str:
+    return (
+        f"{name}: {result['seconds']:.1f} s, bank {result['bank_gib']:.2f} GiB per process, "
+        f"peak {result['peak_over_bank']:.2f}x the bank, labels {result['labels']} "
+        f"{result['sizes']}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rows", type=int, default=8_000_000)
+    parser.add_argument("--dim", type=int, default=128)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--no-faiss", action="store_true")
+    args = parser.parse_args()
+    if args.rows % (2 * GENERATION_ROWS):
+        raise SystemExit(f"--rows must be a multiple of {2 * GENERATION_ROWS}")
+
+    with tempfile.TemporaryDirectory() as folder:  # 2 ranks first, before this process grows
+        torch.multiprocessing.spawn(rank_main, args=(2, args.rows, args.dim, folder), nprocs=2)
+        ranks = [json.loads(Path(folder, f"rank{r}.json").read_text()) for r in range(2)]
+
+    torch.set_num_threads(args.threads)
+    efc = make(args.rows, args.dim)
+    fill(efc, args.rows, args.dim)
+    single = timed_recluster(efc)
+    print(line(f"one process, {args.threads} threads", single), flush=True)
+    for rank, result in enumerate(ranks):
+        print(line(f"2 gloo ranks, 1 thread each: rank {rank}", result), flush=True)
+    slowest = max(result["seconds"] for result in ranks)
+    same = all(result["labels"] == single["labels"] for result in ranks)
+    print(
+        f"2 ranks / one process: time ratio {slowest / single['seconds']:.2f}; labels identical "
+        f"on every rank and to one process: {same}",
+        flush=True,
+    )
+
+    if not args.no_faiss:
+        import faiss
+
+        faiss.omp_set_num_threads(args.threads)
+        points = Points(efc.bank, efc.seen)
+        initial = seed(points, CLUSTERS, torch.Generator().manual_seed(efc.seed))
+        with PeakMemory() as memory:
+            start = time.perf_counter()
+            _, labels = kmeans_faiss(points.gather(), initial, NITER)
+            seconds = time.perf_counter() - start
+        bank = efc.bank.numel() * efc.bank.element_size()
+        ari = adjusted_rand_index(labels, efc.assignments)
+        print(
+            f"faiss.Kmeans on a float32 copy, {args.threads} threads: {seconds:.1f} s (copy "
+            f"included, seeding not), peak {(memory.peak - memory.before) / bank + 1:.2f}x the "
+            f"bank; ours / faiss time ratio {single['seconds'] / seconds:.2f}; ARI with our "
+            f"labels {ari:.4f}",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
