@@ -5,9 +5,10 @@ so single-process code pays nothing.
 
 Conventions (documented once, on the docs' "Distributed training" page):
 
-* State is identical on every rank. Queue keys and memory-bank rows are
-  all-gathered **in rank order** (rank 0's rows first) before they are written;
-  k-means runs on rank 0 and its centroids and labels are broadcast.
+* State is identical on every rank, except the block of EFC's sharded memory
+  bank that each rank holds. Queue keys and memory-bank rows are all-gathered
+  **in rank order** (rank 0's rows first) before they are written; k-means
+  runs on every rank over its block, with its sums all-reduced.
 * Losses are local: each rank's loss averages over its own anchors, and the
   gathered state only supplies negatives. With ``DistributedDataParallel``,
   which averages gradients over ranks, and equal per-rank numbers of valid

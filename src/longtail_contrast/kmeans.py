@@ -20,7 +20,7 @@ from torch import Tensor
 
 from . import distributed
 
-__all__ = ["Points", "kmeans_faiss", "kmeans_plus_plus", "kmeans_torch", "lloyd", "seed"]
+__all__ = ["Points", "assign", "kmeans_faiss", "kmeans_plus_plus", "kmeans_torch", "lloyd", "seed"]
 
 _CHUNK_ROWS = 8192  # 4 MiB of float32 at D = 128: a chunk stays in cache between its two matmuls
 
