@@ -47,7 +47,8 @@ def main() -> None:
         backend: str, bank_dtype: torch.dtype = torch.float32
     ) -> EvolvingFeatureClustering:
         efc = EvolvingFeatureClustering(
-            args.num, args.dim, args.clusters, warmup_epochs=0, every=1, backend=backend,
+            args.num, args.dim, num_clusters=args.clusters, warmup_epochs=0, recluster_every=1,
+            backend=backend,
             niter=args.niter, bank_dtype=bank_dtype,
         )  # fmt: skip
         efc.update(points, torch.arange(args.num))

@@ -81,7 +81,7 @@ class WithSAIL(HIVT.HiVT):
             second = key
         terms = self.objective(embedding, ids, **inputs)
         reward = 1 - torch.cosine_similarity(embedding, second, dim=1).detach()
-        return loss + terms["loss"] + self.augmenter.policy_loss(augmented, reward, mask=valid)
+        return loss + terms["loss"] + self.augmenter.policy_loss(augmented, reward, valid=valid)
 
 
 def train_step(model: torch.nn.Module, optimizer: torch.optim.Optimizer, batch: object) -> None:

@@ -121,7 +121,7 @@ def main() -> None:
     amcl = AMCLLoss(dim=32, queue_size=1024, num_negatives=128)
     fdcl = FDCLLoss()
     efc = EvolvingFeatureClustering(args.samples, 32, num_clusters=len(PATTERNS),
-                                    warmup_epochs=args.warmup, every=2)  # fmt: skip
+                                    warmup_epochs=args.warmup, recluster_every=2)  # fmt: skip
     optimizer = torch.optim.Adam(encoder.parameters(), lr=1e-3)
     steps_per_epoch = math.ceil(args.samples / args.batch_size)
     lr_schedule = torch.optim.lr_scheduler.CosineAnnealingLR(

@@ -137,7 +137,7 @@ def amcl_queue_worker(rank: int) -> dict[str, Any]:
     steps = []
     for step in range(AMCL_STEPS):
         batch = amcl_batch(rank, step, AMCL_BATCH[rank], AMCL_DIM, AMCL_SEED)
-        losses = loss_fn(batch.query, batch.key, indices=batch.indices, mask=batch.mask)
+        losses = loss_fn(batch.query, batch.key, indices=batch.indices, valid=batch.mask)
         steps.append({"losses": losses.detach().clone(), "queue": queue_state(loss_fn)})
     return {"steps": steps}
 
@@ -250,7 +250,7 @@ def make_efc(backend: str) -> Any:
         EFC_DIM,
         num_clusters=EFC_CLUSTERS,
         warmup_epochs=1,
-        every=1,
+        recluster_every=1,
         backend=backend,
         niter=20,
         seed=0,
@@ -316,7 +316,7 @@ def make_sharded_efc(world: int, sharded: bool | None = None, backend: str = "au
     from longtail_contrast.clustering import EvolvingFeatureClustering
 
     return EvolvingFeatureClustering(
-        SHARD_NUM_SAMPLES, EFC_DIM, num_clusters=EFC_CLUSTERS, warmup_epochs=1, every=1,
+        SHARD_NUM_SAMPLES, EFC_DIM, num_clusters=EFC_CLUSTERS, warmup_epochs=1, recluster_every=1,
         seed=3, sharded=sharded, backend=backend, **SHARD_SETTINGS[world],
     )  # fmt: skip
 

@@ -43,7 +43,7 @@ def amcl_oracle(
     queue_keys: Tensor,
     queue_indices: Tensor,
     indices: Tensor | None = None,
-    mask: Tensor | None = None,
+    valid: Tensor | None = None,
     num_negatives: int,
     temperature: float,
     weight_temperature: float,
@@ -58,7 +58,7 @@ def amcl_oracle(
     keys of the batch are the candidate negatives.
     """
     n_samples = query.shape[0]
-    valid = [True] * n_samples if mask is None else [bool(m) for m in mask.tolist()]
+    valid = [True] * n_samples if valid is None else [bool(m) for m in valid.tolist()]
     idx = None if indices is None else [int(i) for i in indices.tolist()]
     q_hat = [_normalise(query[i].to(F64)) for i in range(n_samples)]
     k_hat = [_normalise(key[i].to(F64)) for i in range(n_samples)]
@@ -204,7 +204,7 @@ def fdcl_oracle(
     features: Tensor,
     labels: Tensor,
     *,
-    mask: Tensor | None = None,
+    valid: Tensor | None = None,
     temperature: float,
     alpha: float,
     focusing: float,
@@ -215,7 +215,7 @@ def fdcl_oracle(
     """Per-anchor FDCL loss, shape (N, 2) (sample, view), zeros for invalid samples."""
     n_samples = features.shape[0]
     views = torch.cat([features[:, 0], features[:, 1]], dim=0)  # view-major
-    valid = [True] * n_samples if mask is None else [bool(m) for m in mask.tolist()]
+    valid = [True] * n_samples if valid is None else [bool(m) for m in valid.tolist()]
     per_anchor = fdcl_oracle_from_similarity(
         cosine_similarity_matrix(views),
         [int(lab) for lab in labels.tolist()],

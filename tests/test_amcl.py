@@ -92,7 +92,7 @@ class AmclCase:
         return loss
 
     def kwargs(self) -> dict[str, Any]:
-        return {"indices": self.indices, "mask": self.mask}
+        return {"indices": self.indices, "valid": self.mask}
 
 
 @st.composite
@@ -269,7 +269,7 @@ def test_loss_is_positive_when_there_are_negatives(case: AmclCase) -> None:
     # exp(s+/tau) / (exp(s+/tau) + sum_j w_j exp(s_j/tau)) < 1 as every w_j > 0. With tau = 0.07
     # the ratio is at least exp(-2/0.07) ~ 4e-13, which float64 resolves next to s+/tau <= 14.3.
     loss = case.module(temperature=0.07)
-    got = loss(case.query, case.key, mask=case.mask)  # no indices: nothing is excluded
+    got = loss(case.query, case.key, valid=case.mask)  # no indices: nothing is excluded
     valid = torch.ones_like(got, dtype=torch.bool) if case.mask is None else case.mask
     assert (got[valid] > 0).all()
 
@@ -472,7 +472,7 @@ def test_training_forward_enqueues_normalised_valid_keys_with_their_indices() ->
     loss = make_loss(dim=3, queue_size=10)
     query, key = batch(4, 3, seed=11)
     mask = torch.tensor([True, False, True, True])
-    loss(query, key, indices=torch.tensor([3, 4, 5, 6]), mask=mask)
+    loss(query, key, indices=torch.tensor([3, 4, 5, 6]), valid=mask)
     keys, indices = loss.queue.contents()
     torch.testing.assert_close(keys, unit(key)[mask], **EXACT)
     assert not keys.requires_grad
@@ -593,8 +593,8 @@ def test_permuting_the_batch_permutes_the_per_sample_loss(
     perm = torch.randperm(n, generator=g)
     indices = torch.randint(0, 6, (n,), generator=g)
     mask = torch.rand(n, generator=g) < 0.8
-    plain = loss(query, key, indices=indices, mask=mask, enqueue=False)
-    permuted = loss(query[perm], key[perm], indices=indices[perm], mask=mask[perm], enqueue=False)
+    plain = loss(query, key, indices=indices, valid=mask, enqueue=False)
+    permuted = loss(query[perm], key[perm], indices=indices[perm], valid=mask[perm], enqueue=False)
     torch.testing.assert_close(permuted, plain[perm], **EXACT)
 
 
@@ -625,8 +625,8 @@ def test_reduction_is_a_constructor_argument(reduction: str) -> None:
 def test_default_reduction_is_the_mean_over_valid_anchors() -> None:
     query, key = batch(4, 3, seed=20)
     mask = torch.tensor([True, True, False, True])
-    per_sample = make_loss(dim=3)(query, key, mask=mask)
-    mean = AMCLLoss(dim=3).double()(query, key, mask=mask)
+    per_sample = make_loss(dim=3)(query, key, valid=mask)
+    mean = AMCLLoss(dim=3).double()(query, key, valid=mask)
     torch.testing.assert_close(mean, per_sample.sum() / 3, **TOL)
 
 
@@ -641,7 +641,7 @@ def test_nothing_valid_gives_a_graph_connected_zero(reduction: str, empty: str) 
     query = torch.randn(n, 3, requires_grad=True)
     key = torch.randn(n, 3, requires_grad=True)
     mask = torch.zeros(n, dtype=torch.bool)
-    value = loss(query, key, mask=mask)
+    value = loss(query, key, valid=mask)
     assert value.shape == ()
     assert value.item() == 0.0
     assert value.requires_grad
@@ -652,7 +652,7 @@ def test_nothing_valid_gives_a_graph_connected_zero(reduction: str, empty: str) 
 
 def test_nothing_valid_with_no_reduction_gives_zeros() -> None:
     loss = AMCLLoss(dim=3, reduction="none")
-    value = loss(torch.randn(3, 3), torch.randn(3, 3), mask=torch.zeros(3, dtype=torch.bool))
+    value = loss(torch.randn(3, 3), torch.randn(3, 3), valid=torch.zeros(3, dtype=torch.bool))
     assert torch.equal(value, torch.zeros(3))
 
 
@@ -735,7 +735,7 @@ def test_inputs_are_not_mutated() -> None:
     indices = torch.tensor([0, 3, 3, 9])
     mask = torch.tensor([True, False, True, True])
     before = [t.detach().clone() for t in (query, key, indices, mask)]
-    loss(query, key, indices=indices, mask=mask).sum().backward()
+    loss(query, key, indices=indices, valid=mask).sum().backward()
     for tensor, snapshot in zip((query, key, indices, mask), before, strict=True):
         assert torch.equal(tensor.detach(), snapshot)
 
@@ -762,7 +762,7 @@ def _good() -> dict[str, Any]:
         ({"indices": torch.arange(3)}, "indices"),
         ({"indices": torch.arange(4)[:, None]}, "indices"),
         ({"indices": torch.tensor([0, -1, 2, 3])}, "indices"),
-        ({"mask": torch.ones(3, dtype=torch.bool)}, "mask"),
+        ({"valid": torch.ones(3, dtype=torch.bool)}, "valid"),
     ],
 )
 def test_bad_forward_input_raises_value_error_naming_it(change: dict[str, Any], name: str) -> None:
@@ -777,7 +777,7 @@ def test_bad_forward_input_raises_value_error_naming_it(change: dict[str, Any], 
     ("change", "name"),
     [
         ({"indices": torch.tensor([0.0, 1.0, 2.0, 3.0])}, "indices"),
-        ({"mask": torch.ones(4, dtype=torch.long)}, "mask"),
+        ({"valid": torch.ones(4, dtype=torch.long)}, "valid"),
     ],
 )
 def test_wrong_dtype_raises_type_error_naming_it(change: dict[str, Any], name: str) -> None:

@@ -228,10 +228,10 @@ def test_policy_loss_mask_and_nothing_valid() -> None:
     view = augmenter(*histories(6), torch.randn(6, 3))
     mask = torch.tensor([True, True, True, False, False, False])
     reward = torch.tensor([1.0, 2.0, 3.0, 100.0, 100.0, 100.0])
-    loss = augmenter.policy_loss(view, reward, mask=mask, entropy_weight=0.0)
+    loss = augmenter.policy_loss(view, reward, valid=mask, entropy_weight=0.0)
     expected = -((reward[:3] - 2.0) * view.log_prob[:3]).mean()
     torch.testing.assert_close(loss, expected)
-    nothing = augmenter.policy_loss(view, reward, mask=torch.zeros(6, dtype=torch.bool))
+    nothing = augmenter.policy_loss(view, reward, valid=torch.zeros(6, dtype=torch.bool))
     assert nothing.item() == 0 and nothing.requires_grad
     nothing.backward()  # connected to phi_aug: DDP with find_unused_parameters=False is safe
 

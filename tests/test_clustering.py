@@ -36,7 +36,7 @@ def clustered(
         dim,
         num_clusters=num_clusters,
         warmup_epochs=0,
-        every=1,
+        recluster_every=1,
         backend=backend,
         niter=niter,
         n_init=n_init,
@@ -97,7 +97,7 @@ def run_loose_epochs(efc: EvolvingFeatureClustering, epochs: Iterable[int]) -> l
 
 def loose_module(backend: str = "torch") -> EvolvingFeatureClustering:
     return EvolvingFeatureClustering(
-        300, 4, num_clusters=4, warmup_epochs=10, every=4, backend=backend, seed=3
+        300, 4, num_clusters=4, warmup_epochs=10, recluster_every=4, backend=backend, seed=3
     )
 
 
@@ -155,8 +155,8 @@ def test_bank_dtype_sets_the_dtype_of_the_bank() -> None:
         ({"dim": 0}, "dim"),
         ({"num_clusters": 0}, "num_clusters"),
         ({"warmup_epochs": -1}, "warmup_epochs"),
-        ({"every": 0}, "every"),
-        ({"every": -5}, "every"),
+        ({"recluster_every": 0}, "recluster_every"),
+        ({"recluster_every": -5}, "recluster_every"),
         ({"niter": 0}, "niter"),
         ({"n_init": 0}, "n_init"),
         ({"backend": "sklearn"}, "backend"),
@@ -277,13 +277,13 @@ def test_update_rejects_float_indices_with_type_error() -> None:
 
 
 def test_schedule_fires_at_warmup_and_every_period_after() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert fired_epochs(efc, range(41)) == [10, 15, 20, 25, 30, 35, 40]
 
 
 def test_cluster_epochs_and_last_epoch_record_the_schedule() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     efc.update(torch.randn(50, 2), torch.arange(50))
     fired = fired_epochs(efc, range(41))
     assert efc.cluster_epochs.tolist() == fired
@@ -292,46 +292,46 @@ def test_cluster_epochs_and_last_epoch_record_the_schedule() -> None:
 
 
 def test_every_none_clusters_once_after_warmup_and_freezes() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=None)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=None)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert fired_epochs(efc, range(41)) == [10]
 
 
 def test_every_none_still_clusters_once_when_the_first_step_after_warmup_is_late() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=None)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=None)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert fired_epochs(efc, [3, 13, 14, 20]) == [13]
 
 
 def test_step_before_warmup_does_not_fire() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=1)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=1)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert fired_epochs(efc, range(10)) == []
     assert efc.num_clusterings == 0
 
 
 def test_step_twice_in_the_same_epoch_fires_once() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert fired_epochs(efc, [10, 10, 15, 15, 15]) == [10, 15]
 
 
 def test_step_before_any_update_does_not_fire_and_changes_nothing() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     before = cloned_state(efc)
     assert not efc.step(10)
     assert_same_state(cloned_state(efc), before)
 
 
 def test_step_fires_once_samples_are_seen_in_an_epoch_that_had_none() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     assert not efc.step(10)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert efc.step(10)
 
 
 def test_step_off_schedule_returns_false_and_changes_nothing() -> None:
-    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     efc.update(torch.randn(50, 2), torch.arange(50))
     assert efc.step(10)
     efc.update(torch.randn(50, 2), torch.arange(50))
@@ -352,7 +352,7 @@ def test_labels_are_minus_one_before_the_first_clustering() -> None:
 
 def test_labels_are_minus_one_for_samples_not_seen_at_the_last_clustering() -> None:
     features, _, _ = make_blobs((40, 40, 40), dim=3)
-    efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, every=2)
+    efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, recluster_every=2)
     efc.update(features[:80], torch.arange(80))
     assert efc.step(0)
     efc.update(features[80:], torch.arange(80, 120))
@@ -363,7 +363,7 @@ def test_labels_are_minus_one_for_samples_not_seen_at_the_last_clustering() -> N
 
 def test_samples_seen_since_the_last_clustering_get_labels_at_the_next() -> None:
     features, _, _ = make_blobs((40, 40, 40), dim=3)
-    efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, every=2)
+    efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, recluster_every=2)
     efc.update(features[:80], torch.arange(80))
     assert efc.step(0)
     efc.update(features[80:], torch.arange(80, 120))
@@ -522,7 +522,13 @@ def test_label_ids_do_not_depend_on_the_kmeans_seed(
     first = clustered(features, backend=backend, num_clusters=5, seed=0)
     assert_blobs_recovered(all_labels(first), truth)
     second = EvolvingFeatureClustering(
-        len(features), 4, num_clusters=5, warmup_epochs=0, every=1, backend=backend, seed=other_seed
+        len(features),
+        4,
+        num_clusters=5,
+        warmup_epochs=0,
+        recluster_every=1,
+        backend=backend,
+        seed=other_seed,
     )
     second.load_state_dict(first.state_dict())
     assert second.step(1)
@@ -646,7 +652,7 @@ def test_plot_stability_draws_on_the_given_axes() -> None:
 @pytest.mark.parametrize("num_seen", [1, 3])
 def test_more_clusters_than_seen_samples(backend: str, num_seen: int) -> None:
     efc = EvolvingFeatureClustering(
-        20, 3, num_clusters=5, warmup_epochs=0, every=1, backend=backend
+        20, 3, num_clusters=5, warmup_epochs=0, recluster_every=1, backend=backend
     )
     efc.update(torch.randn(num_seen, 3), torch.arange(num_seen))
     assert efc.step(0)

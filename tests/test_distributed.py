@@ -158,7 +158,7 @@ def amcl_queue_reference() -> list[dict[str, Any]]:
         batch = workers.amcl_concatenated(
             step, workers.AMCL_BATCH, workers.AMCL_DIM, workers.AMCL_SEED
         )
-        losses = loss_fn(batch.query, batch.key, indices=batch.indices, mask=batch.mask)
+        losses = loss_fn(batch.query, batch.key, indices=batch.indices, valid=batch.mask)
         steps.append({"losses": losses.detach().clone(), "queue": workers.queue_state(loss_fn)})
     return steps
 

@@ -64,7 +64,7 @@ class FdclCase:
         return fdcl_oracle(
             self.features if features is None else features,
             self.labels,
-            mask=self.mask,
+            valid=self.mask,
             **self.options,
         )
 
@@ -95,7 +95,7 @@ def fdcl_cases(draw: st.DrawFn, *, with_masks: bool = True) -> FdclCase:
 
 @given(case=fdcl_cases())
 def test_per_anchor_loss_matches_the_literal_oracle(case: FdclCase) -> None:
-    got = case.module()(case.features, case.labels, mask=case.mask)
+    got = case.module()(case.features, case.labels, valid=case.mask)
     torch.testing.assert_close(got, case.oracle(), **TOL)
 
 
@@ -105,7 +105,7 @@ def test_gradients_match_the_literal_oracle(case: FdclCase) -> None:
     coefficients = torch.linspace(0.5, 1.5, 2 * n, dtype=F64).reshape(n, 2)
     f_lib = case.features.clone().requires_grad_()
     f_ref = case.features.clone().requires_grad_()
-    (case.module()(f_lib, case.labels, mask=case.mask) * coefficients).sum().backward()
+    (case.module()(f_lib, case.labels, valid=case.mask) * coefficients).sum().backward()
     expected = case.oracle(f_ref)
     (expected * coefficients + 0.0 * f_ref.sum()).sum().backward()
     torch.testing.assert_close(f_lib.grad, f_ref.grad, **TOL)
@@ -493,17 +493,17 @@ def test_permuting_the_batch_permutes_the_per_anchor_loss(
     n = case.features.shape[0]
     perm = torch.tensor(data.draw(st.permutations(range(n)), label="perm"))
     loss = case.module()
-    plain = loss(case.features, case.labels, mask=case.mask)
+    plain = loss(case.features, case.labels, valid=case.mask)
     mask = None if case.mask is None else case.mask[perm]
-    permuted = loss(case.features[perm], case.labels[perm], mask=mask)
+    permuted = loss(case.features[perm], case.labels[perm], valid=mask)
     torch.testing.assert_close(permuted, plain[perm], **EXACT)
 
 
 @given(case=fdcl_cases())
 def test_swapping_the_two_views_swaps_the_output_columns(case: FdclCase) -> None:
     loss = case.module()
-    plain = loss(case.features, case.labels, mask=case.mask)
-    swapped = loss(case.features.flip(1), case.labels, mask=case.mask)
+    plain = loss(case.features, case.labels, valid=case.mask)
+    swapped = loss(case.features.flip(1), case.labels, valid=case.mask)
     torch.testing.assert_close(swapped, plain.flip(1), **EXACT)
 
 
@@ -512,7 +512,7 @@ def test_masked_samples_are_left_out_entirely(case: FdclCase, data: st.DataObjec
     n = case.features.shape[0]
     mask = torch.tensor(data.draw(st.lists(st.booleans(), min_size=n, max_size=n), label="mask"))
     loss = case.module()
-    masked = loss(case.features, case.labels, mask=mask)
+    masked = loss(case.features, case.labels, valid=mask)
     assert torch.equal(masked[~mask], torch.zeros_like(masked[~mask]))
     if mask.any():
         subset = loss(case.features[mask], case.labels[mask])
@@ -521,11 +521,11 @@ def test_masked_samples_are_left_out_entirely(case: FdclCase, data: st.DataObjec
 
 @given(case=fdcl_cases())
 def test_sum_and_mean_reductions_agree_with_none(case: FdclCase) -> None:
-    per_anchor = case.module(reduction="none")(case.features, case.labels, mask=case.mask)
+    per_anchor = case.module(reduction="none")(case.features, case.labels, valid=case.mask)
     n = case.features.shape[0]
     n_valid = n if case.mask is None else int(case.mask.sum())
-    total = case.module(reduction="sum")(case.features, case.labels, mask=case.mask)
-    mean = case.module(reduction="mean")(case.features, case.labels, mask=case.mask)
+    total = case.module(reduction="sum")(case.features, case.labels, valid=case.mask)
+    mean = case.module(reduction="mean")(case.features, case.labels, valid=case.mask)
     assert per_anchor.shape == (n, 2)
     assert total.shape == mean.shape == ()
     torch.testing.assert_close(total, per_anchor.sum(), **TOL)
@@ -538,7 +538,7 @@ def test_nothing_valid_gives_a_graph_connected_zero(reduction: str, empty: str) 
     n = 0 if empty == "no_samples" else 3
     features = torch.randn(n, 2, 4, requires_grad=True)
     value = FDCLLoss(reduction=reduction)(
-        features, torch.zeros(n, dtype=torch.long), mask=torch.zeros(n, dtype=torch.bool)
+        features, torch.zeros(n, dtype=torch.long), valid=torch.zeros(n, dtype=torch.bool)
     )
     assert value.shape == ()
     assert value.item() == 0.0
@@ -549,7 +549,7 @@ def test_nothing_valid_gives_a_graph_connected_zero(reduction: str, empty: str) 
 
 def test_nothing_valid_with_no_reduction_gives_zeros() -> None:
     value = FDCLLoss(reduction="none")(
-        torch.randn(3, 2, 4), torch.tensor([0, 1, 0]), mask=torch.zeros(3, dtype=torch.bool)
+        torch.randn(3, 2, 4), torch.tensor([0, 1, 0]), valid=torch.zeros(3, dtype=torch.bool)
     )
     assert torch.equal(value, torch.zeros(3, 2))
 
@@ -559,7 +559,7 @@ def test_inputs_are_not_mutated() -> None:
     labels = torch.tensor([0, -1, 0, 1, 1])
     mask = torch.tensor([True, True, False, True, True])
     before = [t.detach().clone() for t in (features, labels, mask)]
-    FDCLLoss()(features, labels, mask=mask).backward()
+    FDCLLoss()(features, labels, valid=mask).backward()
     for tensor, snapshot in zip((features, labels, mask), before, strict=True):
         assert torch.equal(tensor.detach(), snapshot)
 
@@ -614,7 +614,7 @@ def _good() -> dict[str, Any]:
         ({"features": torch.tensor([[[float("inf"), 0.0, 1.0]] * 2] * 4)}, "features"),
         ({"labels": torch.tensor([[0, 1, 0, -1]])}, "labels"),
         ({"labels": torch.tensor([0, 1, 0])}, "labels"),
-        ({"mask": torch.ones(3, dtype=torch.bool)}, "mask"),
+        ({"valid": torch.ones(3, dtype=torch.bool)}, "valid"),
     ],
 )
 def test_bad_forward_input_raises_value_error_naming_it(change: dict[str, Any], name: str) -> None:
@@ -627,7 +627,7 @@ def test_bad_forward_input_raises_value_error_naming_it(change: dict[str, Any], 
     ("change", "name"),
     [
         ({"labels": torch.tensor([0.0, 1.0, 0.0, 1.0])}, "labels"),
-        ({"mask": torch.ones(4, dtype=torch.long)}, "mask"),
+        ({"valid": torch.ones(4, dtype=torch.long)}, "valid"),
     ],
 )
 def test_wrong_dtype_raises_type_error_naming_it(change: dict[str, Any], name: str) -> None:

@@ -143,7 +143,7 @@ def test_forward_with_a_mode_mask_equals_the_slow_reference(case):
     mask = make_mask(n, k, seed)
     with torch.no_grad():
         expected = reference_forward(heads, context, mask)
-        assert_outputs_close(heads(context, mask=mask), expected, **TOL)
+        assert_outputs_close(heads(context, valid=mask), expected, **TOL)
 
 
 def test_gates_lie_strictly_between_zero_and_one():
@@ -179,8 +179,8 @@ def test_permuting_the_modes_permutes_fused_and_nothing_else(case):
     mask = make_mask(n, k, seed)
     order = torch.randperm(k, generator=torch.Generator().manual_seed(seed))
     for m in (None, mask):
-        out = heads(context, mask=m)
-        permuted = heads(context[:, order], mask=None if m is None else m[:, order])
+        out = heads(context, valid=m)
+        permuted = heads(context[:, order], valid=None if m is None else m[:, order])
         torch.testing.assert_close(permuted.features, out.features, **EXACT)
         torch.testing.assert_close(permuted.values, out.values, **EXACT)
         torch.testing.assert_close(permuted.gates, out.gates, **EXACT)
@@ -191,10 +191,10 @@ def test_masked_modes_have_no_influence_and_keep_their_context():
     heads = make_heads()
     context = make_context(4, 5, 8)
     mask = torch.tensor([[True, False, True, True, False]] * 4)
-    out = heads(context, mask=mask)
+    out = heads(context, valid=mask)
     changed = context.clone()
     changed[~mask] = 100.0
-    again = heads(changed, mask=mask)
+    again = heads(changed, valid=mask)
     for name in ("features", "values", "gates"):
         torch.testing.assert_close(getattr(again, name), getattr(out, name), **EXACT)
     assert torch.equal(again.fused[~mask], changed[~mask])
@@ -209,7 +209,7 @@ def test_an_agent_without_valid_modes_gets_zero_features_and_unchanged_context()
     context = make_context(3, 4, 8).requires_grad_()
     mask = torch.ones(3, 4, dtype=torch.bool)
     mask[1] = False
-    out = heads(context, mask=mask)
+    out = heads(context, valid=mask)
     assert torch.equal(out.features[1], torch.zeros(3, 8, dtype=F64))
     assert torch.equal(out.fused[1], context[1])
     assert all(bool(torch.isfinite(t).all()) for t in out)
@@ -221,7 +221,7 @@ def test_an_all_true_mask_equals_no_mask():
     heads = make_heads()
     context = make_context(5, 3, 8)
     everything = torch.ones(5, 3, dtype=torch.bool)
-    assert_outputs_close(heads(context, mask=everything), heads(context), **EXACT)
+    assert_outputs_close(heads(context, valid=everything), heads(context), **EXACT)
 
 
 def test_gradients_reach_every_attention_every_value_head_and_the_gate():
@@ -259,7 +259,7 @@ def test_autocast_bfloat16_gives_finite_outputs_and_a_float32_loss():
     heads = AttributeHeads(16, num_heads=4)
     context = torch.randn(8, 5, 16, requires_grad=True)
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        out = heads(context, mask=torch.rand(8, 5) < 0.7)
+        out = heads(context, valid=torch.rand(8, 5) < 0.7)
         loss = attribute_loss(out.values, torch.rand(8, 3))
     assert all(bool(torch.isfinite(t).all()) for t in out)
     assert loss.dtype == torch.float32 and bool(torch.isfinite(loss))
@@ -294,7 +294,7 @@ def test_state_dict_round_trip_gives_identical_outputs():
 def test_forward_does_not_modify_the_context():
     context = make_context(3, 4, 8)
     copy = context.clone()
-    make_heads()(context, mask=make_mask(3, 4, 0))
+    make_heads()(context, valid=make_mask(3, 4, 0))
     assert torch.equal(context, copy)
 
 
@@ -323,14 +323,14 @@ def test_bad_context_raises_naming_context(context, error, match):
 @pytest.mark.parametrize(
     ("mask", "error", "match"),
     [
-        (torch.ones(2, 3), TypeError, r"mask must be a bool tensor of shape \(N, K\)"),
-        (torch.ones(2, dtype=torch.bool), ValueError, r"mask must be \(N, K\) = \(2, 3\)"),
-        (torch.ones(3, 2, dtype=torch.bool), ValueError, r"mask must be \(N, K\) = \(2, 3\)"),
+        (torch.ones(2, 3), TypeError, r"valid must be a bool tensor of shape \(2, 3\)"),
+        (torch.ones(2, dtype=torch.bool), ValueError, r"valid must be \(2, 3\)"),
+        (torch.ones(3, 2, dtype=torch.bool), ValueError, r"valid must be \(2, 3\)"),
     ],
 )
-def test_bad_mode_mask_raises_naming_mask(mask, error, match):
+def test_bad_mode_mask_raises_naming_valid(mask, error, match):
     with pytest.raises(error, match=match):
-        make_heads()(make_context(2, 3, 8), mask=mask)
+        make_heads()(make_context(2, 3, 8), valid=mask)
 
 
 @pytest.mark.parametrize(

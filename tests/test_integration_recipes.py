@@ -167,7 +167,7 @@ def test_hivt_recipe_trains_and_keeps_its_assumptions() -> None:
     torch.manual_seed(0)
     model = ToyHiVT()
     assert not model.objective.key_encoder.target._forward_hooks  # built before the hook
-    model.objective.efc.warmup_epochs, model.objective.efc.every = 1, 1
+    model.objective.efc.warmup_epochs, model.objective.efc.recluster_every = 1, 1
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
     batches = hivt_batches()
     run("hivt-fit", {"model": model, "train_loader": [data for data, _ in batches]})
@@ -324,7 +324,7 @@ def test_the_plain_loop() -> None:
         {"LongTailObjective": LongTailObjective, "encoder": encoder, "DIM": D,
          "dataset": dataset, "model": model, "torch": torch},
     )  # fmt: skip
-    namespace["objective"].efc.warmup_epochs, namespace["objective"].efc.every = 1, 1
+    namespace["objective"].efc.warmup_epochs, namespace["objective"].efc.recluster_every = 1, 1
     namespace |= {
         "EPOCHS": 2,
         "loader": DataLoader(dataset, batch_size=16),

@@ -37,6 +37,24 @@ def batch(n: int = 12, seed: int = 1) -> tuple[torch.Tensor, torch.Tensor, torch
     )
 
 
+def test_default_weights_are_the_papers() -> None:
+    """λ = (1, 1, 0.1) (SAIL §3.10): with the defaults, each term is its component times that."""
+    encoder, objective = make(fdcl_during_warmup=True)
+    x, x_view, attributes = batch()
+    ids = torch.arange(12)
+    embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
+    amcl = AMCLLoss(D, queue_size=32, num_negatives=8)
+    expected = {
+        "amcl": amcl(embedding, key, indices=ids),
+        "attr": attribute_loss(objective.attribute_head(embedding.unsqueeze(1)).values, attributes),
+        "fdcl": 0.1 * FDCLLoss()(torch.stack([embedding, view], 1), torch.full((12,), -1)),
+    }
+    terms = objective(embedding, ids, key=key, view=view, attributes=attributes)
+    for name, value in expected.items():
+        torch.testing.assert_close(terms[name], value, msg=name)
+    assert objective.lambdas == (1.0, 1.0, 0.1)
+
+
 def test_each_term_is_its_component_times_lambda() -> None:
     encoder, objective = make(lambdas=(0.5, 2.0, 0.3), fdcl_during_warmup=True)
     x, x_view, attributes = batch()
@@ -44,12 +62,12 @@ def test_each_term_is_its_component_times_lambda() -> None:
     valid = torch.ones(12, dtype=torch.bool)
     valid[[2, 7]] = False
     embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
-    amcl = AMCLLoss(D, 32, 8)  # a fresh queue, like the objective's
-    expected_amcl = amcl(embedding, key, indices=ids, mask=valid)
+    amcl = AMCLLoss(D, queue_size=32, num_negatives=8)  # a fresh queue, like the objective's
+    expected_amcl = amcl(embedding, key, indices=ids, valid=valid)
     values = objective.attribute_head(embedding.unsqueeze(1)).values
     expected_attr = attribute_loss(values, attributes, valid)
     pair = torch.stack([embedding, view], 1)
-    expected_fdcl = FDCLLoss()(pair, torch.full((12,), -1), mask=valid)
+    expected_fdcl = FDCLLoss()(pair, torch.full((12,), -1), valid=valid)
 
     terms = objective(embedding, ids, key=key, view=view, attributes=attributes, valid=valid)
     torch.testing.assert_close(terms["attr"], 0.5 * expected_attr)
@@ -128,7 +146,9 @@ def test_projection_head_feeds_the_contrastive_terms_only() -> None:
     embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
     head, key_head = objective.projection, objective.key_projection.target
     torch.testing.assert_close(key_head[0].weight, head[0].weight)  # a copy at the start
-    expected_amcl = AMCLLoss(D, 32, 8)(head(embedding), key_head(key), indices=ids)
+    expected_amcl = AMCLLoss(D, queue_size=32, num_negatives=8)(
+        head(embedding), key_head(key), indices=ids
+    )
     pair = torch.stack([head(embedding), head(view)], 1)
     expected_fdcl = 0.1 * FDCLLoss()(pair, torch.full((12,), -1))
     values = objective.attribute_head(embedding.unsqueeze(1)).values  # on z, not g(z)
@@ -299,7 +319,7 @@ def test_the_default_weights_are_the_papers() -> None:
     x, x_view, attributes = batch()
     ids = torch.arange(12)
     embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
-    expected_amcl = AMCLLoss(D, 32, 8)(embedding, key, indices=ids)
+    expected_amcl = AMCLLoss(D, queue_size=32, num_negatives=8)(embedding, key, indices=ids)
     values = objective.attribute_head(embedding.unsqueeze(1)).values
     pair = torch.stack([embedding, view], 1)
     terms = objective(embedding, ids, key=key, view=view, attributes=attributes)

@@ -26,7 +26,7 @@ def main() -> None:
     classes = torch.multinomial(shares, num, replacement=True, generator=generator)
     centres = 4 * torch.randn(5, dim, generator=generator)
     noise = torch.randn(num, dim, generator=generator)
-    efc = EvolvingFeatureClustering(num, dim, num_clusters=5, warmup_epochs=10, every=5)
+    efc = EvolvingFeatureClustering(num, dim, num_clusters=5, warmup_epochs=10, recluster_every=5)
     for epoch in range(epochs):
         progress = min(1.0, epoch / 80)
         jitter = 0.3 * torch.randn(num, dim, generator=generator)

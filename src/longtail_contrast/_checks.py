@@ -82,17 +82,10 @@ def check_valid(
     return valid
 
 
-def check_mask(mask: Tensor | None, n: int, device: torch.device) -> Tensor:
-    """Return a ``(n,)`` bool validity mask (True = valid); ``None`` means all valid."""
-    return check_valid("mask", mask, (n,), device)
-
-
 def check_labels(name: str, labels: Tensor, n: int) -> None:
     """Raise unless ``labels`` is a ``(n,)`` integer tensor."""
     if not isinstance(labels, Tensor) or labels.is_floating_point() or labels.is_complex():
-        raise TypeError(
-            f"{name} must be an integer tensor of shape ({n},), got {_describe(labels)}"
-        )
+        raise TypeError(f"{name} must be an integer tensor of shape ({n},), got {describe(labels)}")
     if labels.dtype == torch.bool:
         raise TypeError(f"{name} must be an integer tensor, got torch.bool")
     if labels.shape != (n,):
@@ -120,7 +113,8 @@ def reduce_loss(per_item: Tensor, valid: Tensor, reduction: str, anchor: Tensor)
     return total if reduction == "sum" else total / num_valid
 
 
-def _describe(x: object) -> str:
+def describe(x: object) -> str:
+    """``x``'s dtype and shape, or its type, for error messages."""
     if isinstance(x, Tensor):
         return f"{x.dtype} tensor of shape {tuple(x.shape)}"
     return type(x).__name__

@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from . import distributed
-from ._checks import check_features, check_labels
+from ._checks import check_choice, check_features, check_labels
 from .kmeans import Points, assign, kmeans_faiss, lloyd, seed
 
 __all__ = ["EvolvingFeatureClustering"]
@@ -43,8 +43,8 @@ class EvolvingFeatureClustering(nn.Module):
         $C$ (paper: 5).
     warmup_epochs : int
         No clustering before this epoch (paper: 10).
-    every : int or None
-        Re-cluster every ``every`` epochs after the warm-up (paper: 5). ``None``
+    recluster_every : int or None
+        Re-cluster every ``recluster_every`` epochs after the warm-up (paper: 5). ``None``
         clusters once, at the end of the warm-up, and freezes the labels (the
         paper's static-clustering ablation).
     backend : {"auto", "faiss", "torch"}
@@ -111,7 +111,7 @@ class EvolvingFeatureClustering(nn.Module):
 
     Examples
     --------
-    >>> efc = EvolvingFeatureClustering(num_samples=1000, dim=32, warmup_epochs=1, every=1)
+    >>> efc = EvolvingFeatureClustering(1000, 32, warmup_epochs=1, recluster_every=1)
     >>> efc.update(torch.randn(1000, 32), torch.arange(1000))
     >>> efc.step(epoch=1)
     True
@@ -133,9 +133,10 @@ class EvolvingFeatureClustering(nn.Module):
         self,
         num_samples: int,
         dim: int,
+        *,
         num_clusters: int = 5,
         warmup_epochs: int = 10,
-        every: int | None = 5,
+        recluster_every: int | None = 5,
         backend: str = "auto",
         niter: int = 20,
         n_init: int = 1,
@@ -154,10 +155,9 @@ class EvolvingFeatureClustering(nn.Module):
         ):
             if int(value) < minimum:
                 raise ValueError(f"{name} must be >= {minimum}, got {value}")
-        if every is not None and int(every) < 1:
-            raise ValueError(f"every must be >= 1 or None, got {every}")
-        if backend not in BACKENDS:
-            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        if recluster_every is not None and int(recluster_every) < 1:
+            raise ValueError(f"recluster_every must be >= 1 or None, got {recluster_every}")
+        check_choice("backend", backend, BACKENDS)
         if not isinstance(bank_dtype, torch.dtype) or not bank_dtype.is_floating_point:
             raise ValueError(f"bank_dtype must be a floating torch.dtype, got {bank_dtype!r}")
         world = distributed.world_size()
@@ -171,7 +171,7 @@ class EvolvingFeatureClustering(nn.Module):
         self.dim = int(dim)
         self.num_clusters = int(num_clusters)
         self.warmup_epochs = int(warmup_epochs)
-        self.every = None if every is None else int(every)
+        self.recluster_every = None if recluster_every is None else int(recluster_every)
         self.backend = backend
         self.niter = int(niter)
         self.n_init = int(n_init)
@@ -244,17 +244,18 @@ class EvolvingFeatureClustering(nn.Module):
     def step(self, epoch: int) -> bool:
         """Re-cluster if ``epoch`` is a clustering epoch; return whether it did.
 
-        Fires when ``epoch >= warmup_epochs`` and ``(epoch - warmup_epochs) % every == 0``
-        (with ``every=None``: only the first time), only for an epoch later than the
+        Fires when ``epoch >= warmup_epochs`` and
+        ``(epoch - warmup_epochs) % recluster_every == 0`` (with ``recluster_every=None``: only
+        the first time), only for an epoch later than the
         last clustering's, and only once a sample has been seen (on any rank).
         """
         epoch = int(epoch)
         if epoch < self.warmup_epochs or epoch <= int(self.last_epoch):
             return False
-        if self.every is None:
+        if self.recluster_every is None:
             due = self.num_clusterings == 0
         else:
-            due = (epoch - self.warmup_epochs) % self.every == 0
+            due = (epoch - self.warmup_epochs) % self.recluster_every == 0
         if not due or not self._any_seen():
             return False
         self.recluster(epoch)
@@ -427,8 +428,8 @@ class EvolvingFeatureClustering(nn.Module):
         shards = f", shard {self.shard_rank} of {self.shard_count}" if self.sharded else ""
         return (
             f"num_samples={self.num_samples}, dim={self.dim}, num_clusters={self.num_clusters}, "
-            f"warmup_epochs={self.warmup_epochs}, every={self.every}, backend={self.backend!r}, "
-            f"niter={self.niter}, n_init={self.n_init}{shards}"
+            f"warmup_epochs={self.warmup_epochs}, recluster_every={self.recluster_every}, "
+            f"backend={self.backend!r}, niter={self.niter}, n_init={self.n_init}{shards}"
         )
 
 

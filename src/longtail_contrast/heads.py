@@ -14,7 +14,15 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from ._checks import REDUCTIONS, check_choice, check_features, compute_dtype, reduce_loss
+from ._checks import (
+    REDUCTIONS,
+    check_choice,
+    check_features,
+    check_valid,
+    compute_dtype,
+    describe,
+    reduce_loss,
+)
 
 __all__ = ["AttributeHeads", "AttributeOutput", "attribute_loss"]
 
@@ -107,6 +115,7 @@ class AttributeHeads(nn.Module):
     def __init__(
         self,
         dim: int,
+        *,
         num_heads: int = 4,
         hidden: int | None = None,
         dropout: float = 0.0,
@@ -136,7 +145,7 @@ class AttributeHeads(nn.Module):
         )
         self.gate = _mlp(self.dim, self.hidden, len(_ATTRIBUTES))  # phi_g
 
-    def forward(self, context: Tensor, *, mask: Tensor | None = None) -> AttributeOutput:
+    def forward(self, context: Tensor, *, valid: Tensor | None = None) -> AttributeOutput:
         r"""Attribute features, values, gates and the fused context of each agent.
 
         Parameters
@@ -144,7 +153,7 @@ class AttributeHeads(nn.Module):
         context : Tensor
             ``(N, K, D)`` mode features $F_{\text{context}}$, ``K >= 1``, ``D == dim``, in the
             dtype of the module's parameters (or any floating dtype under autocast).
-        mask : Tensor, optional
+        valid : Tensor, optional
             ``(N, K)`` bool, True = valid mode. Invalid modes are left out of
             $F_{\text{scene}}$ (a mean over the valid modes) and of the attention, and their
             ``fused`` rows are ``context`` unchanged. An agent with no valid mode gets zero
@@ -162,7 +171,7 @@ class AttributeHeads(nn.Module):
                 f"context must be (N, K, {self.dim}) with K >= 1, got {tuple(context.shape)}"
             )
         self._check_dtype(context)
-        valid = _check_mode_mask(mask, n, k, context.device)
+        valid = check_valid("valid", valid, (n, k), context.device) if valid is not None else None
 
         scene = _scene_feature(context, valid)  # F_scene, (N, D)
         features = self._attribute_features(context, scene, valid)  # F_e, F_r, F_s, (N, 3, D)
@@ -314,34 +323,15 @@ def _check_size(name: str, value: int) -> int:
     return value
 
 
-def _check_mode_mask(mask: Tensor | None, n: int, k: int, device: torch.device) -> Tensor | None:
-    """``mask`` as an ``(n, k)`` bool tensor on ``device``, or None when every mode is valid."""
-    if mask is None:
-        return None
-    if not isinstance(mask, Tensor) or mask.dtype != torch.bool:
-        raise TypeError(
-            f"mask must be a bool tensor of shape (N, K) = ({n}, {k}), got {_describe(mask)}"
-        )
-    if mask.shape != (n, k):
-        raise ValueError(f"mask must be (N, K) = ({n}, {k}), got {tuple(mask.shape)}")
-    return mask.to(device)
-
-
 def _check_attribute_mask(valid: Tensor | None, n: int, device: torch.device) -> Tensor | None:
     """``valid`` as an ``(n, 3)`` bool tensor, or None when every entry is valid."""
     if valid is None:
         return None
     shapes = f"({n},) or ({n}, 3)"
     if not isinstance(valid, Tensor) or valid.dtype != torch.bool:
-        raise TypeError(f"valid must be a bool tensor of shape {shapes}, got {_describe(valid)}")
+        raise TypeError(f"valid must be a bool tensor of shape {shapes}, got {describe(valid)}")
     if valid.shape == (n,):
         valid = valid.unsqueeze(1).expand(n, len(_ATTRIBUTES))
     elif valid.shape != (n, len(_ATTRIBUTES)):
         raise ValueError(f"valid must be {shapes}, got {tuple(valid.shape)}")
     return valid.to(device)
-
-
-def _describe(x: object) -> str:
-    if isinstance(x, Tensor):
-        return f"{x.dtype} tensor of shape {tuple(x.shape)}"
-    return type(x).__name__

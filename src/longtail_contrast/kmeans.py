@@ -268,7 +268,8 @@ def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
     """Lloyd's k-means in torch, on the device of ``features`` ``(n, D)`` (one process).
 
     Each iteration is one pass over the data in chunks: the assignment (nearest centroid by
-    one matmul) and the centroid sums of a chunk are computed while it is in cache. An empty cluster is re-seeded with the point farthest from its centroid.
+    one matmul) and the centroid sums of a chunk are computed while it is in cache. An empty
+    cluster is re-seeded with the point farthest from its centroid.
 
     Parameters
     ----------

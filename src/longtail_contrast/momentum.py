@@ -45,7 +45,7 @@ class CosineMomentumSchedule:
     (0.95, 0.999)
     """
 
-    def __init__(self, base: float = 0.95, final: float = 0.999, total: float = 120) -> None:
+    def __init__(self, *, base: float = 0.95, final: float = 0.999, total: float = 120) -> None:
         for name, value in (("base", base), ("final", final)):
             if not 0.0 <= float(value) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")

@@ -175,7 +175,7 @@ class LongTailObjective(nn.Module):
         self.fdcl_during_warmup = bool(fdcl_during_warmup)
         self.fdcl_view = check_choice("fdcl_view", fdcl_view, FDCL_VIEWS)
         base, final = momentum
-        schedule = CosineMomentumSchedule(base, final, epochs)
+        schedule = CosineMomentumSchedule(base=base, final=final, total=epochs)
         self.key_encoder = MomentumEncoder(encoder, schedule)
         self.projection: nn.Module | None = None
         self.key_projection: MomentumEncoder | None = None
@@ -184,14 +184,16 @@ class LongTailObjective(nn.Module):
                 nn.Linear(self.dim, projection_dim), nn.ReLU(), nn.Linear(projection_dim, self.dim)
             )
             self.key_projection = MomentumEncoder(self.projection, schedule)
-        self.amcl = AMCLLoss(self.dim, queue_size, num_negatives, reduction=self.reduction)
+        self.amcl = AMCLLoss(
+            self.dim, queue_size=queue_size, num_negatives=num_negatives, reduction=self.reduction
+        )
         self.fdcl = FDCLLoss(reduction=self.reduction)
         self.efc = EvolvingFeatureClustering(
             num_samples,
             self.dim,
             num_clusters=num_clusters,
             warmup_epochs=warmup_epochs,
-            every=recluster_every,
+            recluster_every=recluster_every,
             backend=efc_backend,
             seed=efc_seed,
             bank_dtype=efc_bank_dtype,
@@ -208,15 +210,15 @@ class LongTailObjective(nn.Module):
         (whatever the encoder returns, e.g. QCNet's ``scene_enc`` dict)."""
         return self.key_encoder(*args, **kwargs)
 
-    def fuse(self, context: Tensor, *, mask: Tensor | None = None) -> AttributeOutput:
+    def fuse(self, context: Tensor, *, valid: Tensor | None = None) -> AttributeOutput:
         """The attribute heads on a predictor's mode features (ADP's gated fusion).
 
         Parameters
         ----------
         context : Tensor
             ``(N, K, D)`` mode features $F_{context}$ of the agents.
-        mask : Tensor, optional
-            As `AttributeHeads.forward`.
+        valid : Tensor, optional
+            ``(N, K)`` bool, True = valid mode (as `AttributeHeads.forward`).
 
         Returns
         -------
@@ -226,7 +228,7 @@ class LongTailObjective(nn.Module):
         """
         if self.attribute_head is None:
             raise ValueError("fuse needs attribute heads; the objective has none")
-        return self.attribute_head(context, mask=mask)
+        return self.attribute_head(context, valid=valid)
 
     def forward(
         self,
@@ -282,14 +284,14 @@ class LongTailObjective(nn.Module):
         if key is not None and self.key_projection is not None:
             key = self.key_projection(key)
         if key is not None:
-            terms["amcl"] = lambda_amcl * self.amcl(query, key, indices=indices, mask=mask)
+            terms["amcl"] = lambda_amcl * self.amcl(query, key, indices=indices, valid=mask)
         second = view if self.fdcl_view == "online" else key
         if second is not None:
             if self.fdcl_during_warmup or self.efc.num_clusterings > 0:
                 if second is view and self.projection is not None:
                     second = self.projection(view)
                 pair = torch.stack([query, second], dim=1)
-                terms["fdcl"] = lambda_fdcl * self.fdcl(pair, self.efc.labels(indices), mask=mask)
+                terms["fdcl"] = lambda_fdcl * self.fdcl(pair, self.efc.labels(indices), valid=mask)
             else:  # the warm-up trains AMCL alone
                 terms["fdcl"] = (second * 0).sum()
         if self.training:  # on every rank, even one without a valid agent (a collective)

@@ -63,6 +63,7 @@ class PseudoLabelBalancedSampler(Sampler[int]):
         self,
         labels_fn: Callable[[], Tensor],
         num_samples: int,
+        *,
         num_draws: int | None = None,
         seed: int = 0,
         rank: int | None = None,

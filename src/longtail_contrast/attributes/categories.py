@@ -36,7 +36,7 @@ class StateCategory(enum.IntEnum):
     HIGH_CURVATURE_TURN = 4
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CategoryThresholds:
     """Thresholds of `state_category` (SI units).
 

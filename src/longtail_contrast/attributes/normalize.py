@@ -43,7 +43,7 @@ class AttributeNormalizer(nn.Module):
     quantiles: Tensor
     fitted: Tensor
 
-    def __init__(self, num_attributes: int = 3, method: str = "log1p_standard") -> None:
+    def __init__(self, num_attributes: int = 3, *, method: str = "log1p_standard") -> None:
         super().__init__()
         if int(num_attributes) < 1:
             raise ValueError(f"num_attributes must be >= 1, got {num_attributes}")

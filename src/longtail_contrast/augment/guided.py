@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
-from .._checks import check_choice, check_features, check_mask, check_positive
+from .._checks import check_choice, check_features, check_positive, check_valid
 from . import functional
 from .functional import FILLS, _check_inputs
 
@@ -155,6 +155,7 @@ class AttributeGuidedAugmenter(nn.Module):
     def __init__(
         self,
         num_attributes: int = 3,
+        *,
         hidden: int = 32,
         max_simplify: float = 0.5,
         max_shift: float = 1.0,
@@ -274,7 +275,7 @@ class AttributeGuidedAugmenter(nn.Module):
         reward: Tensor,
         *,
         entropy_weight: float = 0.01,
-        mask: Tensor | None = None,
+        valid: Tensor | None = None,
     ) -> Tensor:
         r"""REINFORCE loss of $\phi_{aug}$ for one batch of views, with an entropy bonus.
 
@@ -299,7 +300,7 @@ class AttributeGuidedAugmenter(nn.Module):
             ``(N,)`` floating per-sample reward, larger = better; detached here.
         entropy_weight : float
             $\lambda_H \ge 0$. Default 0.01.
-        mask : Tensor, optional
+        valid : Tensor, optional
             ``(N,)`` bool, True = the sample counts (e.g. agents with a valid history).
 
         Returns
@@ -317,7 +318,7 @@ class AttributeGuidedAugmenter(nn.Module):
         weight = float(entropy_weight)
         if not math.isfinite(weight) or weight < 0:
             raise ValueError(f"entropy_weight must be a finite number >= 0, got {entropy_weight}")
-        keep = check_mask(mask, n, log_prob.device)
+        keep = check_valid("valid", valid, (n,), log_prob.device)
         reward = reward.detach().to(log_prob.dtype)
         batch_rewards = distributed.gather_concat(reward[keep])
         if batch_rewards.numel() == 0:

@@ -12,8 +12,8 @@ from .._checks import (
     check_choice,
     check_features,
     check_labels,
-    check_mask,
     check_positive,
+    check_valid,
     compute_dtype,
     reduce_loss,
 )
@@ -178,6 +178,7 @@ class AMCLLoss(nn.Module):
     def __init__(
         self,
         dim: int,
+        *,
         queue_size: int = 4096,
         num_negatives: int = 256,
         temperature: float = 0.07,
@@ -209,7 +210,7 @@ class AMCLLoss(nn.Module):
         key: Tensor,
         *,
         indices: Tensor | None = None,
-        mask: Tensor | None = None,
+        valid: Tensor | None = None,
         enqueue: bool = True,
     ) -> Tensor:
         """AMCL loss of ``query`` ``(N, D)`` against ``key`` ``(N, D)`` and the queue.
@@ -223,7 +224,7 @@ class AMCLLoss(nn.Module):
         indices : Tensor, optional
             ``(N,)`` int64 dataset index of each sample (>= 0); stored with the
             keys and used by ``exclude_same_index``.
-        mask : Tensor, optional
+        valid : Tensor, optional
             ``(N,)`` bool, True = valid. Invalid samples are neither anchors nor enqueued.
         enqueue : bool
             Enqueue the valid keys after the loss (only in training mode).
@@ -240,7 +241,7 @@ class AMCLLoss(nn.Module):
         if query.shape[1] != self.dim:
             raise ValueError(f"query must be (N, {self.dim}), got {tuple(query.shape)}")
         n = query.shape[0]
-        valid = check_mask(mask, n, query.device)
+        keep = check_valid("valid", valid, (n,), query.device)
         if indices is not None:
             check_labels("indices", indices, n)
             if bool((indices < 0).any()):
@@ -250,14 +251,14 @@ class AMCLLoss(nn.Module):
             dtype = compute_dtype(query)
             q = F.normalize(query.to(dtype), dim=1)
             k = F.normalize(key.to(dtype), dim=1)
-            if mask is not None:
-                q, k = q[valid], k[valid]
-            valid_indices = indices[valid] if indices is not None else None
+            if valid is not None:
+                q, k = q[keep], k[keep]
+            valid_indices = indices[keep] if indices is not None else None
             per_query = self._per_query_loss(q, k, valid_indices)
-            if mask is not None:
-                per_query = per_query.new_zeros(n).masked_scatter(valid, per_query)
+            if valid is not None:
+                per_query = per_query.new_zeros(n).masked_scatter(keep, per_query)
         per_query = per_query + query.sum() * 0  # connected even when nothing is valid
-        loss = reduce_loss(per_query, valid, self.reduction, query)
+        loss = reduce_loss(per_query, keep, self.reduction, query)
 
         if enqueue and self.training:
             self.queue.enqueue(

@@ -13,8 +13,8 @@ from .._checks import (
     check_choice,
     check_features,
     check_labels,
-    check_mask,
     check_positive,
+    check_valid,
     compute_dtype,
     reduce_loss,
 )
@@ -95,6 +95,7 @@ class FDCLLoss(nn.Module):
 
     def __init__(
         self,
+        *,
         temperature: float = 0.1,
         alpha: float = 1 / 7,
         focusing: float = 1.0,
@@ -116,7 +117,7 @@ class FDCLLoss(nn.Module):
         self.detach_focus = bool(detach_focus)
         self.reduction = check_choice("reduction", reduction, REDUCTIONS)
 
-    def forward(self, features: Tensor, labels: Tensor, *, mask: Tensor | None = None) -> Tensor:
+    def forward(self, features: Tensor, labels: Tensor, *, valid: Tensor | None = None) -> Tensor:
         """FDCL loss of two views per sample.
 
         Parameters
@@ -125,7 +126,7 @@ class FDCLLoss(nn.Module):
             ``(N, 2, D)`` embeddings of two views of each sample.
         labels : Tensor
             ``(N,)`` integer pseudo-labels, ``-1`` for "none yet".
-        mask : Tensor, optional
+        valid : Tensor, optional
             ``(N,)`` bool, True = valid. Invalid samples take no part at all.
 
         Returns
@@ -142,12 +143,12 @@ class FDCLLoss(nn.Module):
         check_labels("labels", labels, n)
         if bool((labels < -1).any()):
             raise ValueError("labels must be >= 0, or -1 for 'no pseudo-label'")
-        valid = check_mask(mask, n, features.device)
+        keep = check_valid("valid", valid, (n,), features.device)
 
         with torch.autocast(device_type=features.device.type, enabled=False):
             views = F.normalize(features.to(compute_dtype(features)), dim=2)
-            if mask is not None:
-                views, labels = views[valid], labels[valid]
+            if valid is not None:
+                views, labels = views[keep], labels[keep]
             count = views.shape[0]
             stacked = torch.cat([views[:, 0], views[:, 1]], dim=0)  # view-major (2N', D)
             per_anchor = _fdcl_from_similarity(
@@ -161,12 +162,12 @@ class FDCLLoss(nn.Module):
                 detach_focus=self.detach_focus,
             )
             per_anchor = per_anchor.view(2, count).T
-            if mask is not None:
+            if valid is not None:
                 per_anchor = per_anchor.new_zeros(n, 2).masked_scatter(
-                    valid.unsqueeze(1).expand(n, 2), per_anchor
+                    keep.unsqueeze(1).expand(n, 2), per_anchor
                 )
         per_anchor = per_anchor + features.sum() * 0  # connected even when nothing is valid
-        return reduce_loss(per_anchor, valid.unsqueeze(1).expand(n, 2), self.reduction, features)
+        return reduce_loss(per_anchor, keep.unsqueeze(1).expand(n, 2), self.reduction, features)
 
     def extra_repr(self) -> str:
         return (

@@ -1,0 +1,145 @@
+"""A mutation pass over the losses, EFC, the attributes, the heads and the objective.
+
+Each mutation changes one expression of the library (a default, an operator, a sign, a
+comparison); the pass applies it alone, runs the tests of that module and restores the file. A
+mutation that no test notices *survives*: either a test is missing or the change is
+equivalent. Run ``python scripts/mutation_pass.py`` from the repository root (about 15 minutes
+on 2 cores); ``--only NAME`` runs one mutation. It prints one line per mutation and the count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = ROOT / "src" / "longtail_contrast"
+
+
+@dataclass(frozen=True)
+class Mutation:
+    name: str
+    path: str  # relative to src/longtail_contrast
+    old: str
+    new: str
+    tests: tuple[str, ...]
+
+
+AMCL, FDCL = ("tests/test_amcl.py", "tests/test_queue.py"), ("tests/test_fdcl.py",)
+EFC = ("tests/test_clustering.py", "tests/test_kmeans.py")
+HEADS, OBJECTIVE = ("tests/test_heads.py",), ("tests/test_objective.py",)
+ATTRIBUTES = ("tests/test_attributes.py", "tests/test_tails.py", "tests/test_flat_attributes.py")
+
+MUTATIONS = (
+    # AMCL
+    Mutation("amcl default temperature", "losses/amcl.py", "temperature: float = 0.07",
+             "temperature: float = 0.1", AMCL),
+    Mutation("amcl default weight temperature", "losses/amcl.py",
+             "weight_temperature: float = 0.1", "weight_temperature: float = 0.2", AMCL),
+    Mutation("amcl same-index exclusion off", "losses/amcl.py",
+             "exclude_same_index: bool = True", "exclude_same_index: bool = False", AMCL),
+    Mutation("amcl enqueue in eval mode", "losses/amcl.py", "if enqueue and self.training:",
+             "if enqueue:", AMCL),
+    Mutation("amcl positive unnormalised", "losses/amcl.py",
+             "k = F.normalize(key.to(dtype), dim=1)", "k = key.to(dtype)", AMCL),
+    # FDCL
+    Mutation("fdcl default alpha", "losses/fdcl.py", "alpha: float = 1 / 7",
+             "alpha: float = 1 / 5", FDCL),
+    Mutation("fdcl default focusing", "losses/fdcl.py", "focusing: float = 1.0",
+             "focusing: float = 2.0", FDCL),
+    Mutation("fdcl default temperature", "losses/fdcl.py", "temperature: float = 0.1",
+             "temperature: float = 0.2", FDCL),
+    Mutation("fdcl accepts label -2", "losses/fdcl.py", "if bool((labels < -1).any()):",
+             "if bool((labels < -2).any()):", FDCL),
+    # EFC and k-means
+    Mutation("efc ids by increasing size", "clustering.py", "descending=True, stable=True",
+             "descending=False, stable=True", EFC),
+    Mutation("efc first write wins", "clustering.py", 'reduce="amax"', 'reduce="amin"', EFC),
+    Mutation("efc clusters during the warm-up", "clustering.py",
+             "if epoch < self.warmup_epochs or", "if epoch < self.warmup_epochs - 1 or", EFC),
+    Mutation("efc off-schedule clustering", "clustering.py",
+             "% self.recluster_every == 0", "% self.recluster_every != 1", EFC),
+    Mutation("efc ARI sign", "clustering.py", "2.0 * (tp * tn - fn * fp)",
+             "2.0 * (tp * tn + fn * fp)", EFC),
+    Mutation("kmeans++ one candidate fewer", "kmeans.py",
+             "num_candidates = 2 + int(math.log(num_clusters))",
+             "num_candidates = 1 + int(math.log(num_clusters))", EFC),
+    Mutation("kmeans++ farthest potential", "kmeans.py",
+             "potentials = torch.minimum(closest,", "potentials = torch.maximum(closest,", EFC),
+    Mutation("kmeans empty cluster takes the nearest point", "kmeans.py",
+             "values, where = distances.topk(min(count, self.count))",
+             "values, where = distances.topk(min(count, self.count), largest=False)", EFC),
+    Mutation("kmeans assignment by the farthest centroid", "kmeans.py",
+             "best, nearest = partial.min(dim=1)", "best, nearest = partial.max(dim=1)", EFC),
+    # attribute heads
+    Mutation("heads gate tanh", "heads.py", "gates = torch.sigmoid(self.gate(scene))",
+             "gates = torch.tanh(self.gate(scene))", HEADS),
+    Mutation("heads fused minus", "heads.py", "fused = context + gated.unsqueeze(1)",
+             "fused = context - gated.unsqueeze(1)", HEADS),
+    Mutation("heads scene max", "heads.py", "        return context.mean(dim=1)",
+             "        return context.amax(dim=1)", HEADS),
+    # attributes
+    Mutation("attributes forward difference velocity", "attributes/metrics.py",
+             "velocity = torch.cat([step[..., :1, :], step], dim=-2)",
+             "velocity = torch.cat([step, step[..., -1:, :]], dim=-2)", ATTRIBUTES),
+    Mutation("attributes contact floor squared twice", "attributes/metrics.py",
+             "floor = contact_distance**2", "floor = contact_distance**4", ATTRIBUTES),
+    Mutation("attributes complexity weights swapped", "attributes/metrics.py",
+             "return alpha * components.max_jerk + beta * components.max_yaw_rate",
+             "return beta * components.max_jerk + alpha * components.max_yaw_rate", ATTRIBUTES),
+    # objective
+    Mutation("objective lambda 1 = 0.5", "objective.py",
+             "lambdas: tuple[float, float, float] = (1.0, 1.0, 0.1)",
+             "lambdas: tuple[float, float, float] = (0.5, 1.0, 0.1)", OBJECTIVE),
+    Mutation("objective lambda 2 = 0.5", "objective.py",
+             "lambdas: tuple[float, float, float] = (1.0, 1.0, 0.1)",
+             "lambdas: tuple[float, float, float] = (1.0, 0.5, 0.1)", OBJECTIVE),
+    Mutation("objective lambda 3 = 0.5", "objective.py",
+             "lambdas: tuple[float, float, float] = (1.0, 1.0, 0.1)",
+             "lambdas: tuple[float, float, float] = (1.0, 1.0, 0.5)", OBJECTIVE),
+    Mutation("objective FDCL during the warm-up by default", "objective.py",
+             "fdcl_during_warmup: bool = False", "fdcl_during_warmup: bool = True", OBJECTIVE),
+    Mutation("objective default momentum", "objective.py",
+             "momentum: tuple[float, float] = (0.95, 0.999)",
+             "momentum: tuple[float, float] = (0.9, 0.999)", OBJECTIVE),
+)  # fmt: skip
+
+
+def run(mutation: Mutation) -> bool:
+    """Apply ``mutation``, run its tests, restore the file; whether a test failed."""
+    path = SRC / mutation.path
+    original = path.read_text()
+    if original.count(mutation.old) != 1:
+        raise SystemExit(f"{mutation.name}: expected one {mutation.old!r} in {mutation.path}")
+    path.write_text(original.replace(mutation.old, mutation.new))
+    try:
+        command = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                   *mutation.tests]  # fmt: skip
+        result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, check=False)
+    finally:
+        path.write_text(original)
+    return result.returncode != 0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", help="run the mutation of this name")
+    args = parser.parse_args()
+    chosen = [m for m in MUTATIONS if args.only in (None, m.name)]
+    if not chosen:
+        raise SystemExit(f"no mutation named {args.only!r}")
+    survivors = []
+    for mutation in chosen:
+        killed = run(mutation)
+        print(f"{'killed ' if killed else 'SURVIVED'}  {mutation.name}", flush=True)
+        if not killed:
+            survivors.append(mutation.name)
+    print(f"{len(chosen)} mutations, {len(chosen) - len(survivors)} killed, "
+          f"{len(survivors)} survived: {', '.join(survivors) or 'none'}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
