@@ -1,4 +1,4 @@
-"""Input validation and reduction helpers shared by the losses.
+"""The one home of input validation, and of the losses' reduction and connected zero.
 
 Every public entry point validates its arguments here so that bad input fails
 early with a message naming the argument, the expected shape and what arrived.
@@ -7,12 +7,14 @@ early with a message naming the argument, the expected shape and what arrived.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
 from torch import Tensor
 
 REDUCTIONS = ("mean", "sum", "none")
+SCALAR_REDUCTIONS = ("mean", "sum")  # where a per-item result has no meaning
 
 
 def check_positive(name: str, value: float) -> float:
@@ -21,6 +23,40 @@ def check_positive(name: str, value: float) -> float:
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a finite number > 0, got {value}")
     return value
+
+
+def check_count(name: str, value: int, minimum: int = 1) -> int:
+    """Return ``value`` as an int, raising unless it is an integer (Python or NumPy, not a
+    bool) ``>= minimum``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if int(value) < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def check_non_negative(name: str, value: float, unit: str = "") -> float:
+    """Return ``value`` as a float, raising unless it is finite and >= 0."""
+    value = float(value)
+    if not math.isfinite(value) or value < 0:
+        raise ValueError(f"{name} must be a finite number >= 0{unit}, got {value}")
+    return value
+
+
+def check_fraction(name: str, value: float) -> float:
+    """Return ``value`` as a float, raising unless it lies in (0, 1]."""
+    value = float(value)
+    if not 0.0 < value <= 1.0:
+        raise ValueError(f"{name} must lie in (0, 1], got {value}")
+    return value
+
+
+def check_dt(dt: float) -> float:
+    """The time step in seconds, a finite number > 0."""
+    dt = float(dt)
+    if not math.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be a finite number of seconds > 0, got {dt}")
+    return dt
 
 
 def check_choice(name: str, value: str, choices: Sequence[str]) -> str:
@@ -101,16 +137,26 @@ def reduce_loss(per_item: Tensor, valid: Tensor, reduction: str, anchor: Tensor)
     """Apply ``reduction`` to per-item losses of which only ``valid`` ones count.
 
     ``per_item`` must already be zero where ``valid`` is False. With nothing
-    valid, "mean" and "sum" return ``anchor.sum() * 0``: a zero that stays
+    valid, "mean" and "sum" return `connected_zero` of ``anchor``: a zero that stays
     connected to the graph, so DDP with ``find_unused_parameters=False`` works.
     """
     if reduction == "none":
         return per_item
     num_valid = int(valid.sum())
     if num_valid == 0:
-        return anchor.sum() * 0
+        return connected_zero(anchor)
     total = per_item.sum()
     return total if reduction == "sum" else total / num_valid
+
+
+def connected_zero(*tensors: Tensor) -> Tensor:
+    """A scalar 0 that is graph-connected to every one of ``tensors`` (``t.sum() * 0`` each):
+    a loss with nothing to average still reaches every parameter, so DDP with
+    ``find_unused_parameters=False`` sees a gradient (of 0) for each."""
+    total = tensors[0].sum() * 0
+    for tensor in tensors[1:]:
+        total = total + tensor.sum() * 0
+    return total
 
 
 def describe(x: object) -> str:

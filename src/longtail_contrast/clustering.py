@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from . import distributed
-from ._checks import check_choice, check_features, check_labels
+from ._checks import check_choice, check_count, check_features, check_labels
 from .kmeans import Points, assign, kmeans_faiss, lloyd, seed
 
 __all__ = ["EvolvingFeatureClustering"]
@@ -153,10 +153,9 @@ class EvolvingFeatureClustering(nn.Module):
             ("niter", niter, 1),
             ("n_init", n_init, 1),
         ):
-            if int(value) < minimum:
-                raise ValueError(f"{name} must be >= {minimum}, got {value}")
-        if recluster_every is not None and int(recluster_every) < 1:
-            raise ValueError(f"recluster_every must be >= 1 or None, got {recluster_every}")
+            check_count(name, value, minimum)
+        if recluster_every is not None:
+            check_count("recluster_every", recluster_every)
         check_choice("backend", backend, BACKENDS)
         if not isinstance(bank_dtype, torch.dtype) or not bank_dtype.is_floating_point:
             raise ValueError(f"bank_dtype must be a floating torch.dtype, got {bank_dtype!r}")

@@ -17,6 +17,7 @@ from torch import Tensor, nn
 from ._checks import (
     REDUCTIONS,
     check_choice,
+    check_count,
     check_features,
     check_valid,
     compute_dtype,
@@ -121,11 +122,11 @@ class AttributeHeads(nn.Module):
         dropout: float = 0.0,
     ) -> None:
         super().__init__()
-        self.dim = _check_size("dim", dim)
-        self.num_heads = _check_size("num_heads", num_heads)
+        self.dim = check_count("dim", dim)
+        self.num_heads = check_count("num_heads", num_heads)
         if self.dim % self.num_heads != 0:
             raise ValueError(f"num_heads must divide dim, got dim={dim}, num_heads={num_heads}")
-        self.hidden = self.dim if hidden is None else _check_size("hidden", hidden)
+        self.hidden = self.dim if hidden is None else check_count("hidden", hidden)
         if not 0.0 <= float(dropout) < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
         self.dropout = float(dropout)
@@ -315,12 +316,6 @@ def _autocast_enabled(device_type: str) -> bool:
         if device_type == "cpu":
             return torch.is_autocast_cpu_enabled()
         return torch.is_autocast_enabled()
-
-
-def _check_size(name: str, value: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    return value
 
 
 def _check_attribute_mask(valid: Tensor | None, n: int, device: torch.device) -> Tensor | None:

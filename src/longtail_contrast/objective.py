@@ -26,7 +26,14 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from ._checks import check_choice, check_features, check_labels, check_valid
+from ._checks import (
+    SCALAR_REDUCTIONS,
+    check_choice,
+    check_features,
+    check_labels,
+    check_valid,
+    connected_zero,
+)
 from .clustering import EvolvingFeatureClustering
 from .heads import AttributeHeads, AttributeOutput, attribute_loss
 from .losses import AMCLLoss, FDCLLoss
@@ -34,7 +41,6 @@ from .momentum import CosineMomentumSchedule, MomentumEncoder
 
 __all__ = ["LongTailObjective"]
 
-REDUCTIONS = ("mean", "sum")
 FDCL_VIEWS = ("online", "key")
 
 
@@ -170,7 +176,7 @@ class LongTailObjective(nn.Module):
             raise ValueError(f"attribute_heads must have dim {dim}, got {attribute_heads.dim}")
         self.dim = int(dim)
         self.lambdas = tuple(float(w) for w in lambdas)
-        self.reduction = check_choice("reduction", reduction, REDUCTIONS)
+        self.reduction = check_choice("reduction", reduction, SCALAR_REDUCTIONS)
         self.efc_normalize = bool(efc_normalize)
         self.fdcl_during_warmup = bool(fdcl_during_warmup)
         self.fdcl_view = check_choice("fdcl_view", fdcl_view, FDCL_VIEWS)
@@ -293,7 +299,7 @@ class LongTailObjective(nn.Module):
                 pair = torch.stack([query, second], dim=1)
                 terms["fdcl"] = lambda_fdcl * self.fdcl(pair, self.efc.labels(indices), valid=mask)
             else:  # the warm-up trains AMCL alone
-                terms["fdcl"] = (second * 0).sum()
+                terms["fdcl"] = connected_zero(second)
         if self.training:  # on every rank, even one without a valid agent (a collective)
             stored = embedding.detach()[mask]
             if self.efc_normalize:
@@ -301,10 +307,8 @@ class LongTailObjective(nn.Module):
             self.efc.update(stored, indices[mask])
         # connected to the embedding and to the objective's own parameters (the attribute
         # heads) even when a term is not asked for: DDP with find_unused_parameters=False
-        total = embedding.sum() * 0
-        for parameter in self.parameters():
-            if parameter.requires_grad:
-                total = total + parameter.sum() * 0
+        trained = [parameter for parameter in self.parameters() if parameter.requires_grad]
+        total = connected_zero(embedding, *trained)
         for value in terms.values():
             total = total + value
         terms["loss"] = total

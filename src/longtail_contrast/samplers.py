@@ -10,6 +10,7 @@ from torch import Tensor
 from torch.utils.data import Sampler
 
 from . import distributed
+from ._checks import check_count
 
 __all__ = ["PseudoLabelBalancedSampler"]
 
@@ -69,13 +70,11 @@ class PseudoLabelBalancedSampler(Sampler[int]):
         rank: int | None = None,
         world_size: int | None = None,
     ) -> None:
-        if int(num_samples) < 1:
-            raise ValueError(f"num_samples must be >= 1, got {num_samples}")
-        if num_draws is not None and int(num_draws) < 1:
-            raise ValueError(f"num_draws must be >= 1, got {num_draws}")
         self.labels_fn = labels_fn
-        self.num_samples = int(num_samples)
-        self.num_draws = self.num_samples if num_draws is None else int(num_draws)
+        self.num_samples = check_count("num_samples", num_samples)
+        self.num_draws = (
+            self.num_samples if num_draws is None else check_count("num_draws", num_draws)
+        )
         self.seed = int(seed)
         self.world_size = distributed.world_size() if world_size is None else int(world_size)
         self.rank = distributed.rank() if rank is None else int(rank)

@@ -19,9 +19,8 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .._checks import compute_dtype
+from .._checks import check_dt, check_positions, check_valid, compute_dtype
 from ._kinematics import motion, wrap_angle
-from ._validation import check_dt, check_positions, check_valid
 
 __all__ = ["CategoryThresholds", "StateCategory", "state_category"]
 

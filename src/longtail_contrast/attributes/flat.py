@@ -6,8 +6,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .._checks import check_labels
-from ._validation import check_dt, check_positions, check_valid
+from .._checks import check_dt, check_labels, check_positions, check_valid
 from .metrics import collision_risk, prediction_error, state_complexity
 
 __all__ = ["constant_velocity", "flat_attributes"]

@@ -13,9 +13,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from .._checks import compute_dtype
+from .._checks import check_dt, check_positions, check_valid, compute_dtype
 from ._kinematics import last_valid_index, motion
-from ._validation import check_dt, check_positions, check_valid
 
 __all__ = [
     "StateComponents",

@@ -11,7 +11,16 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
-from .._checks import check_choice, check_features, check_positive, check_valid
+from .._checks import (
+    check_choice,
+    check_count,
+    check_features,
+    check_fraction,
+    check_non_negative,
+    check_positive,
+    check_valid,
+    connected_zero,
+)
 from . import functional
 from .functional import FILLS, _check_inputs
 
@@ -166,16 +175,12 @@ class AttributeGuidedAugmenter(nn.Module):
         simplify_fill: str = "drop",
     ) -> None:
         super().__init__()
-        if int(num_attributes) < 1:
-            raise ValueError(f"num_attributes must be >= 1, got {num_attributes}")
-        if int(hidden) < 1:
-            raise ValueError(f"hidden must be >= 1, got {hidden}")
-        self.num_attributes = int(num_attributes)
-        self.hidden = int(hidden)
-        self.max_simplify = _check_non_negative("max_simplify", max_simplify)
-        self.max_shift = _check_non_negative("max_shift", max_shift)
-        self.min_keep = _check_fraction("min_keep", min_keep)
-        self.min_subset = _check_fraction("min_subset", min_subset)
+        self.num_attributes = check_count("num_attributes", num_attributes)
+        self.hidden = check_count("hidden", hidden)
+        self.max_simplify = check_non_negative("max_simplify", max_simplify, " metres")
+        self.max_shift = check_non_negative("max_shift", max_shift, " metres")
+        self.min_keep = check_fraction("min_keep", min_keep)
+        self.min_subset = check_fraction("min_subset", min_subset)
         self.intensity_std = check_positive("intensity_std", intensity_std)
         if not 0.0 <= float(baseline_momentum) < 1.0:
             raise ValueError(f"baseline_momentum must lie in [0, 1), got {baseline_momentum}")
@@ -322,11 +327,11 @@ class AttributeGuidedAugmenter(nn.Module):
         reward = reward.detach().to(log_prob.dtype)
         batch_rewards = distributed.gather_concat(reward[keep])
         if batch_rewards.numel() == 0:
-            return log_prob.sum() * 0 + entropy.sum() * 0
+            return connected_zero(log_prob, entropy)
         batch_mean = batch_rewards.mean().to(self.baseline.dtype)
         baseline = self.baseline if int(self.baseline_steps) > 0 else batch_mean
         if not bool(keep.any()):
-            loss = log_prob.sum() * 0 + entropy.sum() * 0
+            loss = connected_zero(log_prob, entropy)
         else:
             advantage = reward[keep] - baseline.to(log_prob.dtype)
             loss = -(advantage * log_prob[keep]).mean() - weight * entropy[keep].mean()
@@ -431,17 +436,3 @@ def _mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
     nn.init.zeros_(network[-1].weight)
     nn.init.zeros_(network[-1].bias)
     return network
-
-
-def _check_non_negative(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a finite number >= 0 metres, got {value}")
-    return value
-
-
-def _check_fraction(name: str, value: float) -> float:
-    value = float(value)
-    if not 0.0 < value <= 1.0:
-        raise ValueError(f"{name} must lie in (0, 1], got {value}")
-    return value

@@ -10,11 +10,13 @@ from .. import distributed
 from .._checks import (
     REDUCTIONS,
     check_choice,
+    check_count,
     check_features,
     check_labels,
     check_positive,
     check_valid,
     compute_dtype,
+    connected_zero,
     reduce_loss,
 )
 from ._mining import Workspace, hardest_similarities, selected_similarity
@@ -55,12 +57,8 @@ class NegativeQueue(nn.Module):
 
     def __init__(self, size: int, dim: int) -> None:
         super().__init__()
-        if int(size) < 1:
-            raise ValueError(f"size must be >= 1, got {size}")
-        if int(dim) < 1:
-            raise ValueError(f"dim must be >= 1, got {dim}")
-        self.size = int(size)
-        self.dim = int(dim)
+        self.size = check_count("size", size)
+        self.dim = check_count("dim", dim)
         self.register_buffer("keys", torch.zeros(self.size, self.dim))
         self.register_buffer("indices", torch.full((self.size,), -1, dtype=torch.long))
         self.register_buffer("ptr", torch.zeros((), dtype=torch.long))
@@ -189,12 +187,9 @@ class AMCLLoss(nn.Module):
         reduction: str = "mean",
     ) -> None:
         super().__init__()
-        if int(num_negatives) < 1:
-            raise ValueError(f"num_negatives must be >= 1, got {num_negatives}")
-        if int(queue_size) < 1:
-            raise ValueError(f"queue_size must be >= 1, got {queue_size}")
-        self.dim = int(dim)
-        self.num_negatives = int(num_negatives)
+        check_count("queue_size", queue_size)
+        self.dim = check_count("dim", dim)
+        self.num_negatives = check_count("num_negatives", num_negatives)
         self.temperature = check_positive("temperature", temperature)
         self.weight_temperature = check_positive("weight_temperature", weight_temperature)
         self.weight_norm = check_choice("weight_norm", weight_norm, ("sum", "mean"))
@@ -257,7 +252,7 @@ class AMCLLoss(nn.Module):
             per_query = self._per_query_loss(q, k, valid_indices)
             if valid is not None:
                 per_query = per_query.new_zeros(n).masked_scatter(keep, per_query)
-        per_query = per_query + query.sum() * 0  # connected even when nothing is valid
+        per_query = per_query + connected_zero(query)  # even when nothing is valid
         loss = reduce_loss(per_query, keep, self.reduction, query)
 
         if enqueue and self.training:

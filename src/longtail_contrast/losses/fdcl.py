@@ -16,6 +16,7 @@ from .._checks import (
     check_positive,
     check_valid,
     compute_dtype,
+    connected_zero,
     reduce_loss,
 )
 
@@ -166,7 +167,7 @@ class FDCLLoss(nn.Module):
                 per_anchor = per_anchor.new_zeros(n, 2).masked_scatter(
                     keep.unsqueeze(1).expand(n, 2), per_anchor
                 )
-        per_anchor = per_anchor + features.sum() * 0  # connected even when nothing is valid
+        per_anchor = per_anchor + connected_zero(features)  # even when nothing is valid
         return reduce_loss(per_anchor, keep.unsqueeze(1).expand(n, 2), self.reduction, features)
 
     def extra_repr(self) -> str:

@@ -1,0 +1,59 @@
+"""The one home of validation: counts, fractions, the connected zero, and that every class
+reads its sizes through it (NumPy integers accepted, floats and bools refused)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from longtail_contrast import (
+    AMCLLoss,
+    AttributeGuidedAugmenter,
+    AttributeHeads,
+    EvolvingFeatureClustering,
+    NegativeQueue,
+    PseudoLabelBalancedSampler,
+)
+from longtail_contrast._checks import check_count, check_fraction, connected_zero
+
+SIZED = {
+    "AMCLLoss": lambda value: AMCLLoss(value),
+    "AMCLLoss queue": lambda value: AMCLLoss(8, queue_size=value),
+    "NegativeQueue": lambda value: NegativeQueue(value, 4),
+    "AttributeHeads": lambda value: AttributeHeads(value, num_heads=1),
+    "EFC": lambda value: EvolvingFeatureClustering(value, 4),
+    "EFC clusters": lambda value: EvolvingFeatureClustering(10, 4, num_clusters=value),
+    "augmenter": lambda value: AttributeGuidedAugmenter(hidden=value),
+    "sampler": lambda value: PseudoLabelBalancedSampler(lambda: torch.zeros(3), value),
+}
+
+
+@pytest.mark.parametrize("make", SIZED.values(), ids=SIZED.keys())
+def test_sizes_accept_numpy_integers_and_refuse_floats_and_bools(make) -> None:
+    make(np.int64(4))
+    for bad in (16.7, 4.0, True, "4", 0):
+        with pytest.raises(ValueError, match="must be an integer >= 1"):
+            make(bad)
+
+
+def test_check_count_returns_a_python_int_and_names_the_argument() -> None:
+    value = check_count("width", np.int32(3))
+    assert value == 3 and type(value) is int
+    with pytest.raises(ValueError, match=r"width must be an integer >= 2, got 1"):
+        check_count("width", 1, 2)
+
+
+def test_check_fraction_bounds() -> None:
+    assert check_fraction("keep", 1.0) == 1.0
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match=r"keep must lie in \(0, 1\]"):
+            check_fraction("keep", bad)
+
+
+def test_connected_zero_reaches_every_tensor() -> None:
+    a, b = torch.randn(3, requires_grad=True), torch.randn(2, 2, requires_grad=True)
+    zero = connected_zero(a, b)
+    assert float(zero.detach()) == 0.0
+    zero.backward()
+    assert torch.equal(a.grad, torch.zeros(3)) and torch.equal(b.grad, torch.zeros(2, 2))
