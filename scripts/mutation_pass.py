@@ -28,10 +28,17 @@ class Mutation:
     tests: tuple[str, ...]
 
 
-AMCL, FDCL = ("tests/test_amcl.py", "tests/test_queue.py"), ("tests/test_fdcl.py",)
+AMCL, FDCL = (
+    ("tests/losses/test_amcl.py", "tests/losses/test_queue.py"),
+    ("tests/losses/test_fdcl.py",),
+)
 EFC = ("tests/test_clustering.py", "tests/test_kmeans.py")
 HEADS, OBJECTIVE = ("tests/test_heads.py",), ("tests/test_objective.py",)
-ATTRIBUTES = ("tests/test_attributes.py", "tests/test_tails.py", "tests/test_flat_attributes.py")
+ATTRIBUTES = (
+    "tests/attributes/test_attributes.py",
+    "tests/attributes/test_tails.py",
+    "tests/attributes/test_flat_attributes.py",
+)
 
 MUTATIONS = (
     # AMCL

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Everything that checks the project: ruff, pytest (unit + hypothesis), mkdocs build --strict.
+# Everything that checks the project: ruff, mypy, pytest (unit + hypothesis, the docstring
+# examples, the slow and distributed tests; the CUDA ones skip without a GPU), mkdocs --strict.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
@@ -7,6 +8,9 @@ source scripts/_env.sh .venv dev,docs,nuscenes,lightning
 echo "== ruff"
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
+
+echo "== mypy (src/)"
+.venv/bin/python -m mypy
 
 run_pytest() {
   # pytest's exit code 5 means it collected no tests: that is a failure too
@@ -25,6 +29,8 @@ run_pytest() {
 
 echo "== pytest (numpy 1.26, with nuscenes-devkit)"
 run_pytest .venv/bin/python -m pytest "$@"
+echo "== docstring examples (numpy 1.26)"
+run_pytest .venv/bin/python -m pytest -q -p no:cacheprovider --doctest-modules src/longtail_contrast
 
 # nuscenes-devkit pins numpy<2; the library itself must also work on numpy 2.x
 echo "== pytest (numpy 2, without nuscenes-devkit)"

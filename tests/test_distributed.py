@@ -19,6 +19,8 @@ import torch.multiprocessing as mp
 
 from longtail_contrast import distributed as ltd
 
+pytestmark = pytest.mark.distributed
+
 WORLD = workers.WORLD_SIZE
 SPAWN_TIMEOUT_S = 120
 LOSS_TOL = {"rtol": 1e-5, "atol": 1e-6}

@@ -440,8 +440,8 @@ def adjusted_rand_index(first: Tensor, second: Tensor) -> float:
     a, b = first.long(), second.long()
     a_ids, a = torch.unique(a, return_inverse=True)
     b_ids, b = torch.unique(b, return_inverse=True)
-    table = torch.bincount(a * len(b_ids) + b, minlength=len(a_ids) * len(b_ids))
-    table = table.view(len(a_ids), len(b_ids)).tolist()
+    counts = torch.bincount(a * len(b_ids) + b, minlength=len(a_ids) * len(b_ids))
+    table: list[list[int]] = counts.view(len(a_ids), len(b_ids)).tolist()
     n = int(first.numel())
     squares = sum(cell * cell for row in table for cell in row)
     row_sums = [sum(row) for row in table]

@@ -19,6 +19,8 @@ Conventions (documented once, on the docs' "Distributed training" page):
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.distributed as dist
 from torch import Tensor
@@ -93,14 +95,14 @@ def local_offset(length: int, device: torch.device | None = None) -> int:
 
 class _GatherWithGrad(torch.autograd.Function):
     @staticmethod
-    def forward(ctx: torch.autograd.function.FunctionCtx, tensor: Tensor) -> Tensor:  # type: ignore[override]
+    def forward(ctx: Any, tensor: Tensor) -> Tensor:  # type: ignore[override]
         gathered, sizes = _gather_padded(tensor)
         ctx.sizes = sizes
         ctx.rank = rank()
         return torch.cat([part[:size] for part, size in zip(gathered, sizes, strict=True)])
 
     @staticmethod
-    def backward(ctx: torch.autograd.function.FunctionCtx, grad_output: Tensor) -> Tensor:  # type: ignore[override]
+    def backward(ctx: Any, grad_output: Tensor) -> Tensor:  # type: ignore[override]
         grad = grad_output.contiguous()
         dist.all_reduce(grad)
         start = sum(ctx.sizes[: ctx.rank])

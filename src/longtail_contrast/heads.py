@@ -195,7 +195,7 @@ class AttributeHeads(nn.Module):
             ignore = ~valid & has_mode.unsqueeze(1)
             if ignore.numel() == 0:  # MultiheadAttention cannot reshape an empty padding mask
                 ignore = None
-        features = []
+        parts = []
         for query, attention in zip(self.queries, self.attention.values(), strict=True):
             attended, _ = attention(
                 (query + scene).unsqueeze(1),
@@ -204,8 +204,8 @@ class AttributeHeads(nn.Module):
                 key_padding_mask=ignore,
                 need_weights=False,
             )
-            features.append(attended)
-        features = torch.cat(features, dim=1)
+            parts.append(attended)
+        features = torch.cat(parts, dim=1)
         if valid is not None:
             features = features * has_mode[:, None, None].to(features.dtype)
         return features

@@ -88,6 +88,7 @@ class Points:
         for start in range(0, self.count, _CHUNK_ROWS):
             where = slice(start, min(start + _CHUNK_ROWS, self.count))
             if self._row_of is not None:
+                assert self._staging is not None and self._buffer is not None
                 picked = self._staging[: where.stop - start]
                 yield (
                     where,
@@ -328,5 +329,6 @@ def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
     )
     kmeans.train(points, init_centroids=np.ascontiguousarray(initial.float().cpu().numpy()))
     _, labels = kmeans.index.search(points, 1)
+    assert kmeans.centroids is not None  # set by train
     centroids = torch.from_numpy(kmeans.centroids.copy()).to(features.device)
     return centroids, torch.from_numpy(labels[:, 0].astype(np.int64)).to(features.device)

@@ -16,7 +16,7 @@ import math
 from typing import Any
 
 import torch
-from torch import nn
+from torch import Tensor, nn
 
 __all__ = ["CosineMomentumSchedule", "MomentumEncoder"]
 
@@ -98,6 +98,9 @@ class MomentumEncoder(nn.Module):
     >>> keys = key_encoder(torch.randn(3, 4))  # no grad
     """
 
+    online: nn.Module
+    target: nn.Module
+
     def __init__(self, module: nn.Module, schedule: CosineMomentumSchedule) -> None:
         super().__init__()
         if not isinstance(module, nn.Module):
@@ -111,10 +114,10 @@ class MomentumEncoder(nn.Module):
     def update(self, progress: float) -> float:
         """Take one EMA step at training ``progress``; return the momentum used."""
         momentum = self.schedule(progress)
-        online_params = list(self.online.parameters())
-        target_params = list(self.target.parameters())
-        online_buffers = list(self.online.buffers())
-        target_buffers = list(self.target.buffers())
+        online, target = self.online, self.target
+        online_params: list[Tensor] = list(online.parameters())
+        target_params: list[Tensor] = list(target.parameters())
+        online_buffers, target_buffers = list(online.buffers()), list(target.buffers())
         if len(online_params) != len(target_params) or len(online_buffers) != len(target_buffers):
             raise RuntimeError(
                 "the online module's structure changed since MomentumEncoder was built"

@@ -282,6 +282,7 @@ class LongTailObjective(nn.Module):
         if attributes is not None:
             values = attribute_values
             if values is None:
+                assert self.attribute_head is not None  # checked in _check
                 values = self.attribute_head(embedding.unsqueeze(1)).values
             terms["attr"] = lambda_attr * attribute_loss(
                 values, attributes, mask, reduction=self.reduction

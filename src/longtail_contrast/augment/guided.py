@@ -359,7 +359,9 @@ class AttributeGuidedAugmenter(nn.Module):
 
     def _outputs(self, attributes: Tensor) -> tuple[Tensor, Tensor]:
         """Strategy logits and intensity locations (logit space), both ``(N, 4)``."""
-        weight = self.phi_aug.strategy[0].weight
+        first = self.phi_aug.strategy[0]
+        assert isinstance(first, nn.Linear)
+        weight = first.weight
         return self.phi_aug(attributes.to(device=weight.device, dtype=weight.dtype))
 
     def _check_attribute_width(self, attributes: Tensor) -> None:
@@ -410,8 +412,8 @@ class _StrategyGenerator(nn.Module):
     $\mu$. They share no layer on purpose: whenever the reward does not depend on the
     intensity, its score-function gradient is pure noise, and through a shared trunk that noise
     disturbs the strategy features. Over 20 seeds of the learning test of
-    ``tests/test_augmenter.py`` at learning rate 0.02 (0.03), a shared trunk ended below 90 %
-    held-out accuracy on 2 (4) seeds, separate branches on 0 (1). The last layer of each
+    ``tests/augment/test_augmenter.py`` at learning rate 0.02 (0.03), a shared trunk ended below
+    90 % held-out accuracy on 2 (4) seeds, separate branches on 0 (1). The last layer of each
     starts at zero.
     """
 
@@ -433,6 +435,8 @@ def _mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
         nn.ReLU(),
         nn.Linear(hidden, outputs),
     )
-    nn.init.zeros_(network[-1].weight)
-    nn.init.zeros_(network[-1].bias)
+    last = network[-1]
+    assert isinstance(last, nn.Linear)
+    nn.init.zeros_(last.weight)
+    nn.init.zeros_(last.bias)
     return network

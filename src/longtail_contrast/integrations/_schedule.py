@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from torch import Tensor
+
 from ..objective import LongTailObjective
 
 __all__ = ["LongTailSchedule"]
@@ -42,7 +44,9 @@ class LongTailSchedule:
         objective = self.objective(pl_module)
         steps = max(int(trainer.num_training_batches), 1)
         momentum = objective.step(trainer.current_epoch + (batch_idx + 1) / steps)
-        logged = {f"{self.prefix}{name}": value for name, value in objective.last_terms.items()}
+        logged: dict[str, Tensor | float] = {
+            f"{self.prefix}{name}": value for name, value in objective.last_terms.items()
+        }
         logged[f"{self.prefix}momentum"] = momentum
         pl_module.log_dict(logged, on_step=True, on_epoch=True, batch_size=1)
 

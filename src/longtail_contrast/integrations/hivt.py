@@ -3,12 +3,14 @@ real input and its decoder behind the attribute heads' gated fusion."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from ..augment import AugmentedView
+from ..heads import AttributeOutput
 from ..objective import LongTailObjective
 
 __all__ = ["FusedDecoder", "hivt_view"]
@@ -83,6 +85,8 @@ class FusedDecoder(nn.Module):
         The predictor's objective (a submodule of the predictor; referenced here, not
         registered twice).
     """
+
+    fuse: Callable[..., AttributeOutput]
 
     def __init__(self, decoder: nn.Module, objective: LongTailObjective) -> None:
         super().__init__()

@@ -13,6 +13,7 @@ where ``U`` is the number of distinct keys selected.
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -109,7 +110,7 @@ def _blocked_topk(
         torch.matmul(query, candidates[start:stop].T, out=similarity[chunk, :, : stop - start])
         if stop - start < _CHUNK:
             similarity[chunk, :, stop - start :] = float("-inf")
-        if excluded_rows is not None:
+        if excluded_rows is not None and excluded_cols is not None:
             in_chunk = (excluded_cols >= start) & (excluded_cols < stop)
             similarity[chunk, excluded_rows[in_chunk], excluded_cols[in_chunk] - start] = float(
                 "-inf"
@@ -144,7 +145,7 @@ class _SelectedSimilarity(torch.autograd.Function):
 
     @staticmethod
     def backward(  # type: ignore[override]
-        ctx: torch.autograd.function.FunctionCtx, grad_output: Tensor
+        ctx: Any, grad_output: Tensor
     ) -> tuple[Tensor | None, None, None, None]:
         selected_keys, key_of_entry = ctx.saved_tensors
         n, k = grad_output.shape

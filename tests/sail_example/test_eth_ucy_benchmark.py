@@ -16,6 +16,8 @@ from examples.sail.data import AgentSamples
 from examples.sail.run_cache import is_cached
 from examples.sail.train import prepare
 
+pytestmark = pytest.mark.slow
+
 
 def windows(n: int = 40) -> AgentSamples:
     generator = torch.Generator().manual_seed(0)

@@ -14,6 +14,8 @@ from examples.sail.evaluate import predict
 from examples.sail.model import SAILConfig
 from examples.sail.train import TrainConfig, Trainer, prepare
 
+pytestmark = pytest.mark.slow
+
 
 def tiny_split(folder: Path) -> Path:
     """Six pedestrians walking at different speeds and headings for 30 annotation steps."""

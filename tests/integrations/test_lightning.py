@@ -15,6 +15,8 @@ pytest.importorskip("lightning.pytorch")
 
 from longtail_contrast import LongTailObjective
 
+pytestmark = pytest.mark.slow
+
 D = 8
 PACKAGES = ("lightning.pytorch", "pytorch_lightning")
 

@@ -14,6 +14,8 @@ from examples.sail.losses import best_mode, task_loss
 from examples.sail.model import SAILConfig, SAILPredictor
 from examples.sail.train import PARTS, Prepared, TrainConfig, Trainer, prepare
 
+pytestmark = pytest.mark.slow
+
 HISTORY, FUTURE = 8, 12
 
 

@@ -22,7 +22,9 @@ from longtail_contrast.attributes import AttributeNormalizer, flat_attributes
 from longtail_contrast.integrations.hivt import FusedDecoder, hivt_view
 from longtail_contrast.integrations.qcnet import qcnet_view
 
-DOCS = Path(__file__).resolve().parents[1] / "docs" / "integrations.md"
+pytestmark = pytest.mark.slow
+
+DOCS = Path(__file__).resolve().parents[2] / "docs" / "integrations.md"
 D, MAX_AGENTS, SCENES = 8, 6, 10
 
 

@@ -9,6 +9,8 @@ import torch
 
 from examples.sail.synthetic_study import label_subsets
 
+pytestmark = pytest.mark.slow
+
 TINY = {"vehicles_per_scene": 6}
 
 

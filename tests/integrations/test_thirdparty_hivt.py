@@ -19,6 +19,8 @@ from thirdparty import hivt as real
 
 from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
 
+pytestmark = pytest.mark.slow
+
 if not real.ROOT.exists():
     pytest.skip(
         f"the real HiVT is not at {real.ROOT} (../shared is absent)", allow_module_level=True
