@@ -1,0 +1,5 @@
+"""``python -m examples.sail.report``."""
+
+from .cli import main
+
+main()
