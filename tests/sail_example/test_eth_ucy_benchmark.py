@@ -12,6 +12,7 @@ import torch
 from _eth_ucy_cache import fake_cache
 
 from examples.sail import eth_ucy_benchmark as bench
+from examples.sail import eth_ucy_report as eth_report
 from examples.sail.data import AgentSamples
 from examples.sail.run_cache import is_cached
 from examples.sail.train import prepare
@@ -119,8 +120,8 @@ def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     fake_cache(tmp_path, budget)
     assert is_cached(tmp_path / "eth" / "F-s0.pt", budget)
     assert not is_cached(tmp_path / "eth" / "F-s0.pt", bench.Budget(epochs=3))
-    rows = bench.collect(tmp_path, ["eth", "hotel"])
-    bench.write_csv(rows, tmp_path / "report" / "eth_ucy.csv")
+    rows = eth_report.collect(tmp_path, ["eth", "hotel"])
+    eth_report.write_csv(rows, tmp_path / "report" / "eth_ucy.csv")
     with open(tmp_path / "report" / "eth_ucy.csv") as file:
         read = list(csv.DictReader(file))
     assert list(read[0]) == [
@@ -140,7 +141,7 @@ def test_the_tables_come_from_the_cache(tmp_path: Path) -> None:
     assert {r["ranking"] for r in read} == {"cv", "plain"}
     assert {r["variant"] for r in read} == {"0", "F", "cv1", "cv20"}
     assert not any(r["variant"].startswith("cv") and r["seed"] != "0" for r in read)
-    table = bench.markdown_tables(rows, ["eth", "hotel"])
+    table = eth_report.markdown_tables(rows, ["eth", "hotel"])
     # All of F: 99 samples at 0.5 + seed and one at 5, so FDE 0.545 and 1.535 for seeds 0, 1
     assert "| F | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 | 0.52±0.35/1.04±0.70 |" in table
     assert "| cv1 | 0.99/49.50 |" in table
@@ -150,8 +151,8 @@ def test_the_gain_table_pairs_each_variant_with_variant_0_of_the_same_seed(
     tmp_path: Path,
 ) -> None:
     fake_cache(tmp_path, bench.Budget())
-    rows = bench.collect(tmp_path, ["eth", "hotel"])
-    table = bench.gain_table(rows, ["eth", "hotel"])
+    rows = eth_report.collect(tmp_path, ["eth", "hotel"])
+    table = eth_report.gain_table(rows, ["eth", "hotel"])
     # Top 1 %: 5 against 10 for both seeds; All: 0.545 vs 1.09 and 1.535 vs 2.08
     assert "| F | 2 | -50.0 ± 0.0 | -50.0 ± 0.0 | -38.1 ± 16.8 |" in table
     assert "| A |" not in table  # no runs, no row
@@ -159,16 +160,16 @@ def test_the_gain_table_pairs_each_variant_with_variant_0_of_the_same_seed(
 
 def test_the_protocol_table_puts_both_window_rules_side_by_side(tmp_path: Path) -> None:
     fake_cache(tmp_path, bench.Budget())
-    rows = bench.collect(tmp_path, ["eth", "hotel"])
+    rows = eth_report.collect(tmp_path, ["eth", "hotel"])
     truncated = {
         "eth": {"cv1": (0.5, 1.0), "cv20": (0.25, 0.5)},
         "hotel": {"cv1": (0.3, 0.6), "cv20": (0.15, 0.3)},
     }
-    table = bench.protocol_table(rows, truncated)
+    table = eth_report.protocol_table(rows, truncated)
     assert "| cv1 | 20 steps (this benchmark) | 0.99/49.50 | 0.99/49.50 | 0.99/49.50 |" in table
     assert "| cv1 | 10–20 steps (CV paper's code) | 0.50/1.00 | 0.30/0.60 | 0.40/0.80 |" in table
     assert "| cv20 | 10–20 steps (CV paper's code) | 0.25/0.50 | 0.15/0.30 | 0.20/0.40 |" in table
-    report = bench.report_markdown(rows, ["eth", "hotel"], truncated)
+    report = eth_report.report_markdown(rows, ["eth", "hotel"], truncated)
     for name, part in (("overall", "| F | 0.52±0.35"), ("gains", "| F | 2 |"), ("protocol", table)):
         start = report.index(f"<!-- --8<-- [start:{name}] -->")
         assert start < report.index(part) < report.index(f"<!-- --8<-- [end:{name}] -->")
@@ -177,8 +178,8 @@ def test_the_protocol_table_puts_both_window_rules_side_by_side(tmp_path: Path) 
 
 def test_the_top1_table_shows_the_runs_that_have_most_probable_errors(tmp_path: Path) -> None:
     fake_cache(tmp_path, bench.Budget())
-    rows = bench.collect(tmp_path, ["eth", "hotel"])
-    table = bench.top1_table(rows, ["eth", "hotel"])
+    rows = eth_report.collect(tmp_path, ["eth", "hotel"])
+    table = eth_report.top1_table(rows, ["eth", "hotel"])
     # F's minFDE_1 is twice its best of 20 (1.09 and 3.07 for seeds 0, 1)
     row = "| F | 1.04±0.70/2.08±1.40 | 1.04±0.70/2.08±1.40 | 1.04±0.70/2.08±1.40 |"
     assert row + " 0.52±0.35/1.04±0.70 |" in table
@@ -188,8 +189,8 @@ def test_the_top1_table_shows_the_runs_that_have_most_probable_errors(tmp_path: 
 
 def test_the_tail_plot_is_written(tmp_path: Path) -> None:
     fake_cache(tmp_path, bench.Budget())
-    rows = bench.collect(tmp_path, ["eth", "hotel"])
-    path = bench.plot_tails(rows, ["eth", "hotel"], tmp_path / "plots" / "tails.png")
+    rows = eth_report.collect(tmp_path, ["eth", "hotel"])
+    path = eth_report.plot_tails(rows, ["eth", "hotel"], tmp_path / "plots" / "tails.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
 
 

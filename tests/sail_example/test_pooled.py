@@ -8,6 +8,7 @@ import pytest
 from _eth_ucy_cache import fake_cache
 
 from examples.sail import eth_ucy_benchmark as bench
+from examples.sail import eth_ucy_report as eth_report
 from examples.sail.pooled import pooled_changes, pooled_errors, pooled_rankings
 
 
@@ -36,9 +37,9 @@ def test_pooled_changes_by_constant_velocity_and_by_a_heldout_plain_seed(tmp_pat
 
 def test_the_report_has_a_pooled_section(tmp_path: Path) -> None:
     fake_cache(tmp_path, bench.Budget())
-    rows = bench.collect(tmp_path, ["eth", "hotel"])
-    text = bench.pooled_report(rows, tmp_path, ["eth", "hotel"], heldout_seed=None)
+    rows = eth_report.collect(tmp_path, ["eth", "hotel"])
+    text = eth_report.pooled_report(rows, tmp_path, ["eth", "hotel"], heldout_seed=None)
     assert "| F | `cv` | 2 | -50.0 [-50.0, -50.0] |" in text
     assert "plain_heldout" not in text
-    text = bench.pooled_report(rows, tmp_path, ["eth", "hotel"], heldout_seed=1)
+    text = eth_report.pooled_report(rows, tmp_path, ["eth", "hotel"], heldout_seed=1)
     assert "| F | `plain_heldout` | 1 |" in text and "| F | `cv` | 1 |" in text
