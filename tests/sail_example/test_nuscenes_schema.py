@@ -22,6 +22,7 @@ from nuscenes.prediction import PredictHelper  # noqa: E402
 from pyquaternion import Quaternion  # noqa: E402
 
 from examples.sail import nuscenes_schema as schema  # noqa: E402
+from examples.sail.nuscenes_schema import database as schema_database  # noqa: E402
 from examples.sail.traffic_world import (  # noqa: E402
     BEHAVIOURS,
     FUTURE_SAMPLES,
@@ -427,14 +428,15 @@ def test_interrupted_generation_is_never_trusted(
     # A leftover temporary folder from a killed run, even with a matching stamp, is not read.
     leftover = tmp_path / ".db.partial-killed"
     (leftover / "v1.0-mini").mkdir(parents=True)
-    (leftover / schema.STAMP_NAME).write_text(json.dumps(schema._stamp(2, WorldOptions(**TINY))))
+    stamp = schema_database._stamp(2, WorldOptions(**TINY))
+    (leftover / schema.STAMP_NAME).write_text(json.dumps(stamp))
 
     def interrupted(world: SimulatedWorld, dataroot: Path, progress: bool = False) -> Path:
         (Path(dataroot) / "v1.0-mini").mkdir(parents=True)
         raise KeyboardInterrupt
 
     with monkeypatch.context() as patch:
-        patch.setattr(schema, "write_database", interrupted)
+        patch.setattr(schema_database, "write_database", interrupted)
         with pytest.raises(KeyboardInterrupt):
             schema.ensure_database(root, seed=2, progress=False, **TINY)
     assert not root.exists()
