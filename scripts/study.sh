@@ -10,16 +10,16 @@ root="$1"
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
 benchmark() { .venv/bin/python -m examples.sail.eth_ucy_benchmark --root "$root" "$@"; }
 
-# ETH/UCY: 0, F (the objective's defaults) and Fw on five seeds, the options Fn and Fp on
-# seed 0 (chosen on validation windows); variant 0 of seed 5 ranks the pooled tails
-benchmark --out results/eth_ucy_modes --variants 0 F Fw --seeds 0 1 2 3 4
-benchmark --out results/eth_ucy_modes --variants Fn Fp --seeds 0
+# ETH/UCY: 0, F (the objective's defaults), Fw and Fp (chosen on validation windows) on five
+# seeds, the option Fn on seed 0; variant 0 of seed 5 ranks the pooled tails
+benchmark --out results/eth_ucy_modes --variants 0 F Fw Fp --seeds 0 1 2 3 4
+benchmark --out results/eth_ucy_modes --variants Fn --seeds 0
 benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
     --report docs/results/mode_scorer --heldout-seed 5
 
 # the generated world, labelled by construction (a database in data/nuscenes-study/)
 .venv/bin/python -m examples.sail.synthetic_study --out results/synthetic \
-    --variants 0 F Fw --seeds 0 1 2
+    --variants 0 F Fp --seeds 0 1 2
 .venv/bin/python -m examples.sail.synthetic_study --out results/synthetic --variants 0 --seeds 5
 
 .venv/bin/python -m examples.sail.study --eth-ucy results/eth_ucy_modes \
