@@ -24,9 +24,9 @@ from _timing import interleaved_medians, report
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
-from examples.sail.data import AgentSamples
-from examples.sail.model import LaneGraph, SAILConfig, SAILPredictor
-from examples.sail.train import TrainConfig, Trainer, prepare
+from examples.sail.data.samples import AgentSamples
+from examples.sail.model.predictor import LaneGraph, SAILConfig, SAILPredictor
+from examples.sail.training.trainer import TrainConfig, Trainer, prepare
 
 AGENTS, HISTORY, FUTURE, LANE_NODES, DT = 12, 5, 12, 64, 0.5
 PAPER_MS = 18.0

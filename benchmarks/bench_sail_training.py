@@ -28,9 +28,9 @@ from _timing import interleaved_medians
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
-from examples.sail.data import AgentSamples
-from examples.sail.model import SAILConfig
-from examples.sail.train import PARTS, TrainConfig, Trainer, prepare
+from examples.sail.data.samples import AgentSamples
+from examples.sail.model.predictor import SAILConfig
+from examples.sail.training.trainer import PARTS, TrainConfig, Trainer, prepare
 
 HISTORY, FUTURE, NEIGHBOURS, MODES, DT = 8, 12, 16, 20, 0.4
 

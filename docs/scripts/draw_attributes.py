@@ -21,7 +21,7 @@ import torch
 from longtail_contrast.attributes import collision_risk, prediction_error, state_complexity
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
-from examples.sail.eth_ucy import DT, FUTURE, read_windows
+from examples.sail.data.eth_ucy import DT, FUTURE, read_windows
 
 DEFAULT_SCENE = Path(__file__).resolve().parents[3] / "shared/data/eth_ucy/eth/test/biwi_eth.txt"
 

@@ -19,8 +19,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .evaluate import evaluate_run
-from .train import build_parser, run_training
+from .report.evaluate import evaluate_run
+from .training.trainer import build_parser, run_training
 
 DEFAULT_DATAROOT = Path("data/nuscenes-synthetic")
 DEFAULT_OUT = Path("runs/demo")
@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     args = parser.parse_args(argv)
     if args.source == "nuscenes":
-        from .nuscenes_schema import ensure_database, read_stamp
+        from .data.nuscenes_schema import ensure_database, read_stamp
 
         # an empty place or an earlier generated database: (re)generate; else real data
         if not (args.dataroot / args.version).exists() or read_stamp(args.dataroot) is not None:

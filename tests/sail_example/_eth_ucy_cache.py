@@ -7,8 +7,8 @@ from pathlib import Path
 
 import torch
 
-from examples.sail import eth_ucy_benchmark as bench
-from examples.sail.run_cache import save_result
+from examples.sail.studies import eth_ucy_runs as bench
+from examples.sail.studies.run_cache import save_result
 
 
 def fake_cache(out: Path, budget: bench.Budget) -> None:

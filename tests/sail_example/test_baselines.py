@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from examples.sail.baselines import constant_velocity, load_fde
+from examples.sail.model.baselines import constant_velocity, load_fde
 from longtail_contrast.metrics import min_fde
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from examples.sail.eth_ucy import FUTURE, OBSERVED, EthUcySource, read_tracks, read_windows
+from examples.sail.data.eth_ucy import FUTURE, OBSERVED, EthUcySource, read_tracks, read_windows
 
 SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "eth_ucy"
 

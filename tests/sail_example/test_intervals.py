@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from examples.sail.intervals import paired_change
+from examples.sail.studies.intervals import paired_change
 
 
 def errors(seeds: int, windows: int, seed: int = 0) -> dict[int, torch.Tensor]:

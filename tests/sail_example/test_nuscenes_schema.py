@@ -21,9 +21,9 @@ from nuscenes.nuscenes import NuScenes  # noqa: E402
 from nuscenes.prediction import PredictHelper  # noqa: E402
 from pyquaternion import Quaternion  # noqa: E402
 
-from examples.sail import nuscenes_schema as schema  # noqa: E402
-from examples.sail.nuscenes_schema import database as schema_database  # noqa: E402
-from examples.sail.traffic_world import (  # noqa: E402
+from examples.sail.data import nuscenes_schema as schema  # noqa: E402
+from examples.sail.data.nuscenes_schema import database as schema_database  # noqa: E402
+from examples.sail.data.traffic_world import (  # noqa: E402
     BEHAVIOURS,
     FUTURE_SAMPLES,
     MINI_TRAIN,

@@ -12,13 +12,13 @@ import torch
 
 pytest.importorskip("nuscenes")
 
-from examples.sail.checkpoints import CHECKPOINT
-from examples.sail.data import to_frame
-from examples.sail.evaluate import evaluate_run
-from examples.sail.nuscenes_schema import ensure_database
-from examples.sail.nuscenes_source import NuScenesSource, quaternion_yaw
-from examples.sail.train import TrainConfig, Trainer, prepare
-from examples.sail.train import main as train_main
+from examples.sail.data.nuscenes_schema import ensure_database
+from examples.sail.data.nuscenes_source import NuScenesSource, quaternion_yaw
+from examples.sail.data.samples import to_frame
+from examples.sail.report.evaluate import evaluate_run
+from examples.sail.training.checkpoints import CHECKPOINT
+from examples.sail.training.trainer import TrainConfig, Trainer, prepare
+from examples.sail.training.trainer import main as train_main
 
 TINY = {"scene_seconds": 10.0, "vehicles_per_scene": 6}
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 from _eth_ucy_cache import fake_cache
 
-from examples.sail import eth_ucy_benchmark as bench
-from examples.sail import eth_ucy_report as eth_report
-from examples.sail.pooled import pooled_changes, pooled_errors, pooled_rankings
+from examples.sail.studies import eth_ucy_report as eth_report
+from examples.sail.studies import eth_ucy_runs as bench
+from examples.sail.studies.pooled import pooled_changes, pooled_errors, pooled_rankings
 
 
 def test_the_pooled_windows_are_the_scenes_in_order(tmp_path: Path) -> None:

@@ -8,8 +8,8 @@ from dataclasses import replace
 import pytest
 import torch
 
-from examples.sail.data import AgentSamples, keep_nearest, long_tail_attributes, to_frame
-from examples.sail.model import LaneGraph
+from examples.sail.data.samples import AgentSamples, keep_nearest, long_tail_attributes, to_frame
+from examples.sail.model.predictor import LaneGraph
 
 
 def samples(n: int = 3, neighbours: int = 2, lanes: int | None = None) -> AgentSamples:

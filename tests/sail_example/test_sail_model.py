@@ -1,4 +1,4 @@
-"""The reference SAIL predictor (examples/sail/model.py) and its task loss."""
+"""The reference SAIL predictor (examples/sail/model/predictor.py) and its task loss."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import math
 import pytest
 import torch
 
-from examples.sail.losses import task_loss
-from examples.sail.model import LaneGraph, SAILConfig, SAILOutput, SAILPredictor
+from examples.sail.model.losses import task_loss
+from examples.sail.model.predictor import LaneGraph, SAILConfig, SAILOutput, SAILPredictor
 
 
 def _model(k: int = 6, **kwargs: object) -> SAILPredictor:

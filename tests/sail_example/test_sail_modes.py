@@ -8,11 +8,11 @@ import math
 import pytest
 import torch
 
-from examples.sail.data import AgentSamples
-from examples.sail.evaluate import predict
-from examples.sail.losses import best_mode, task_loss
-from examples.sail.model import SAILConfig, SAILPredictor
-from examples.sail.train import PARTS, Prepared, TrainConfig, Trainer, prepare
+from examples.sail.data.samples import AgentSamples
+from examples.sail.model.losses import best_mode, task_loss
+from examples.sail.model.predictor import SAILConfig, SAILPredictor
+from examples.sail.report.evaluate import predict
+from examples.sail.training.trainer import PARTS, Prepared, TrainConfig, Trainer, prepare
 
 pytestmark = pytest.mark.slow
 

@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from examples.sail.checkpoints import load_checkpoint, save_checkpoint
-from examples.sail.eth_ucy import read_windows
-from examples.sail.evaluate import predict
-from examples.sail.model import SAILConfig
-from examples.sail.train import TrainConfig, Trainer, prepare
+from examples.sail.data.eth_ucy import read_windows
+from examples.sail.model.predictor import SAILConfig
+from examples.sail.report.evaluate import predict
+from examples.sail.training.checkpoints import load_checkpoint, save_checkpoint
+from examples.sail.training.trainer import TrainConfig, Trainer, prepare
 
 pytestmark = pytest.mark.slow
 
@@ -129,7 +129,7 @@ def test_spawned_dataloader_workers_give_the_same_training(tmp_path: Path) -> No
 
 
 def test_the_command_line_sets_the_epoch_size_and_the_refit() -> None:
-    from examples.sail.train import build_parser, config_from_args
+    from examples.sail.training.trainer import build_parser, config_from_args
 
     parser = build_parser("train")
     args = parser.parse_args(["--samples-per-epoch", "64", "--mode-refit-epochs", "0"])
@@ -145,7 +145,7 @@ def test_the_command_line_sets_the_epoch_size_and_the_refit() -> None:
 
 
 def test_the_command_line_sets_the_objective_options() -> None:
-    from examples.sail.train import build_parser, config_from_args
+    from examples.sail.training.trainer import build_parser, config_from_args
 
     parser = build_parser("train")
     samples = type(

@@ -10,11 +10,11 @@ import pytest
 import torch
 from _eth_ucy_cache import fake_cache
 
-from examples.sail import eth_ucy_benchmark as bench
-from examples.sail.intervals import Change
-from examples.sail.run_cache import save_result
-from examples.sail.selection import choose, selection_markdown, val_changes
-from examples.sail.study import COLUMNS, eth_ucy_rows, write_study
+from examples.sail.studies import eth_ucy_runs as bench
+from examples.sail.studies.intervals import Change
+from examples.sail.studies.run_cache import save_result
+from examples.sail.studies.selection import choose, selection_markdown, val_changes
+from examples.sail.studies.study import COLUMNS, eth_ucy_rows, write_study
 
 SCENES = ("eth", "hotel")
 
@@ -97,7 +97,7 @@ def test_without_a_qualifying_candidate_the_lowest_all_is_chosen() -> None:
 
 
 def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
-    from examples.sail.study import selected_epochs
+    from examples.sail.studies.study import selected_epochs
 
     fake_cache(tmp_path, bench.Budget())
     for scene, epoch in (("eth", 3), ("hotel", 8)):

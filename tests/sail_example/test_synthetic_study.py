@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from examples.sail.synthetic_study import label_subsets
+from examples.sail.studies.synthetic import label_subsets
 
 pytestmark = pytest.mark.slow
 
@@ -24,9 +24,9 @@ def test_label_subsets_are_the_behaviours_present_rest_and_all() -> None:
 
 def test_runs_are_cached_with_labels_and_read_as_study_rows(tmp_path: Path) -> None:
     pytest.importorskip("nuscenes")
-    from examples.sail.study import COLUMNS, synthetic_rows
-    from examples.sail.synthetic_study import SyntheticBudget, run, world_labels
-    from examples.sail.traffic_world import BEHAVIOURS, WorldOptions
+    from examples.sail.data.traffic_world import BEHAVIOURS, WorldOptions
+    from examples.sail.studies.study import COLUMNS, synthetic_rows
+    from examples.sail.studies.synthetic import SyntheticBudget, run, world_labels
 
     budget = SyntheticBudget(
         scene_seconds=10.0, world_seed=1, epochs=2, samples_per_epoch=64, warmup_epochs=1

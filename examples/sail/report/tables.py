@@ -18,7 +18,7 @@ from longtail_contrast.metrics import (
     worst_case_table,
 )
 
-from ..losses import best_mode
+from ..model.losses import best_mode
 from .predictions import (
     CURVE_PERCENTS,
     MISS_THRESHOLD,

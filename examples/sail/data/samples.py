@@ -22,8 +22,8 @@ from longtail_contrast.attributes import (
     state_complexity,
 )
 
-from .baselines import constant_velocity
-from .model import LaneGraph
+from ..model.baselines import constant_velocity
+from ..model.predictor import LaneGraph
 
 __all__ = ["AgentSamples", "LongTailAttributes", "keep_nearest", "long_tail_attributes", "to_frame"]
 

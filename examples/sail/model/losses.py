@@ -20,7 +20,7 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-from .model import SAILOutput
+from .predictor import SAILOutput
 
 __all__ = ["best_mode", "task_loss"]
 

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import torch
 
 if TYPE_CHECKING:
-    from .train import Trainer
+    from .trainer import Trainer
 
 __all__ = ["CHECKPOINT", "load_checkpoint", "save_checkpoint"]
 

@@ -25,8 +25,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .data import AgentSamples, keep_nearest, to_frame
-from .model import LaneGraph
+from ..model.predictor import LaneGraph
+from .samples import AgentSamples, keep_nearest, to_frame
 
 __all__ = ["FUTURE_SECONDS", "HISTORY_SECONDS", "NuScenesSource", "quaternion_yaw"]
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from .train import TrainConfig
+from ..training.trainer import TrainConfig
 
 __all__ = ["OPTIONS", "SETTINGS", "TABLE8", "TRAINED", "with_variant"]
 

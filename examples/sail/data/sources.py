@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from .data import AgentSamples
-from .model import SAILConfig
+from ..model.predictor import SAILConfig
+from .samples import AgentSamples
 
 __all__ = ["SOURCES", "add_source_arguments", "load_samples", "model_config"]
 

@@ -288,7 +288,7 @@ def ensure_database(
     progress : bool
         Show tqdm bars over the scenes while simulating and writing.
     **world_options
-        Fields of :class:`~examples.sail.traffic_world.WorldOptions`, e.g.
+        Fields of :class:`~examples.sail.data.traffic_world.WorldOptions`, e.g.
         ``scene_seconds=10.0, vehicles_per_scene=6`` for a tiny database.
 
     Returns

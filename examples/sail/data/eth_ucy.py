@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from .data import AgentSamples, keep_nearest, to_frame
+from .samples import AgentSamples, keep_nearest, to_frame
 
 __all__ = [
     "DT",

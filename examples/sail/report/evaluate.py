@@ -1,0 +1,159 @@
+"""Evaluate a trained SAIL run and write its long-tail report, next to constant velocity.
+
+``python -m examples.sail.evaluate --run runs/nuscenes``
+
+Reads the run's ``run.json`` (the data flags it was trained with) and ``checkpoint.pt``,
+predicts the evaluation split with the inference path only (`SAILPredictor.predict`: no
+augmenter, momentum encoder, AMCL, FDCL or attribute supervision), saves the predictions as
+``predictions.pt`` and writes ``report/`` (see `report.write_report`) with the run and the
+constant-velocity baseline side by side. ``python -m examples.sail.report A B --out DIR``
+compares saved runs (e.g. the full model and an ablation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import torch
+from torch import Tensor
+from tqdm import tqdm
+
+from longtail_contrast.metrics import min_ade, min_fde
+
+from ..data.sources import load_samples
+from ..model.baselines import constant_velocity, load_fde
+from ..model.predictor import SAILPredictor
+from ..training.checkpoints import CHECKPOINT, load_checkpoint
+from ..training.trainer import PARTS, Prepared, TrainConfig, prepare
+from . import RunPredictions, write_report
+
+__all__ = ["baseline_run", "evaluate_run", "model_run", "predict", "sample_errors"]
+
+
+@torch.no_grad()
+def predict(model: SAILPredictor, data: Prepared, batch_size: int = 256) -> tuple[Tensor, Tensor]:
+    """``(positions (N, K, T_f, 2), probs (N, K))`` of the model on every sample."""
+    model.eval()
+    positions, probs = [], []
+    batches = torch.arange(len(data)).split(batch_size)
+    for indices in tqdm(batches, desc="predict", leave=False):
+        batch = data.samples.select(indices)
+        neighbours, neighbours_valid = batch.observed_neighbours
+        loc, prob = model.predict(
+            batch.history, batch.history_valid, neighbours, neighbours_valid, batch.lanes
+        )
+        positions.append(loc)
+        probs.append(prob)
+    return torch.cat(positions), torch.cat(probs)
+
+
+def _run(
+    name: str,
+    positions: Tensor,
+    probs: Tensor,
+    data: Prepared,
+    stability: tuple[tuple[int, float], ...] = (),
+) -> RunPredictions:
+    samples = data.samples
+    neighbours, neighbours_valid = samples.observed_neighbours
+    return RunPredictions(
+        name=name,
+        positions=positions,
+        probs=probs,
+        future=samples.future,
+        future_valid=samples.future_valid,
+        history=samples.history,
+        history_valid=samples.history_valid,
+        neighbours=neighbours,
+        neighbours_valid=neighbours_valid,
+        error_rank=data.attributes.prediction_error,
+        collision_risk=data.attributes.collision_risk,
+        categories=data.attributes.categories,
+        dt=samples.dt,
+        tokens=samples.tokens,
+        stability=stability,
+    )
+
+
+def sample_errors(model: SAILPredictor, data: Prepared) -> dict[str, Tensor]:
+    """``(N,)`` per-sample errors: ``ade``/``fde`` over all modes (best of K) and
+    ``ade1``/``fde1`` of the most probable mode."""
+    positions, probs = predict(model, data)
+    future, valid = data.samples.future, data.samples.future_valid
+    return {
+        "ade": min_ade(positions, future, valid),
+        "fde": min_fde(positions, future, valid),
+        "ade1": min_ade(positions, future, valid, probs, k=1),
+        "fde1": min_fde(positions, future, valid, probs, k=1),
+    }
+
+
+def model_run(name: str, model: SAILPredictor, data: Prepared, state: dict) -> RunPredictions:
+    """The model's predictions with its EFC stability record (from the checkpoint ``state``)."""
+    positions, probs = predict(model, data)
+    objective = state.get("objective", {})
+    epochs = objective.get("efc.cluster_epochs", torch.zeros(0)).tolist()
+    aris = objective.get("efc.stability_history", torch.zeros(0)).tolist()
+    # the first clustering has no predecessor to compare with: ARIs start at the second
+    stability = tuple(zip((int(e) for e in epochs[1:]), aris, strict=True))
+    return _run(name, positions, probs, data, stability)
+
+
+def baseline_run(data: Prepared) -> RunPredictions:
+    """Constant velocity as a one-mode run."""
+    samples = data.samples
+    positions = constant_velocity(samples.history, samples.future.shape[1], samples.history_valid)
+    return _run("Constant velocity", positions, torch.ones(len(data), 1), data)
+
+
+def run_name(config: TrainConfig) -> str:
+    """``"SAIL"`` or ``"SAIL w/o AMCL, FDCL"``, from the parts the run switched off."""
+    off = [part.upper() for part in PARTS if not getattr(config, part)]
+    return "SAIL" + (f" w/o {', '.join(off)}" if off else "")
+
+
+def evaluate_run(
+    run: Path, eval_split: str | None = None, baseline_fde: Path | None = None
+) -> Path:
+    """Predict the evaluation split of a trained run; write predictions and the report."""
+    state = load_checkpoint(run / CHECKPOINT)
+    config = TrainConfig.from_dict(state["config"])
+    flags = json.loads((run / "run.json").read_text())
+    eval_split = eval_split or flags.get("eval_split")
+    args = argparse.Namespace(
+        source=flags["source"],
+        dataroot=Path(flags["dataroot"]) if "dataroot" in flags else None,
+        version=flags.get("version", "v1.0-mini"),
+        train_split=None,
+        eval_split=eval_split,
+        root=Path(flags["root"]) if "root" in flags else None,
+        scene=flags.get("scene", "eth"),
+        max_neighbours=int(flags.get("max_neighbours", 16)),
+    )
+    samples = load_samples(args, "eval")
+    fde = None if baseline_fde is None else load_fde(baseline_fde, len(samples))
+    data = prepare(samples, fde)
+    model = SAILPredictor(config.model)
+    model.load_state_dict(state["model"])
+    ours = model_run(flags.get("name") or run_name(config), model, data, state)
+    ours.save(run / "predictions.pt")
+    title = f"SAIL on {args.source} ({'test' if args.source == 'eth_ucy' else 'validation'})"
+    # Table 2 reads 2 s of prediction on nuScenes and the whole 4.8 s on ETH/UCY (paper)
+    error_horizon = 2.0 if args.source == "nuscenes" else None
+    return write_report(run / "report", [ours, baseline_run(data)], title, error_horizon)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--run", type=Path, required=True, help="a folder written by train")
+    parser.add_argument("--eval-split", default=None)
+    parser.add_argument("--baseline-fde", type=Path, default=None)
+    args = parser.parse_args(argv)
+    path = evaluate_run(args.run, args.eval_split, args.baseline_fde)
+    print(f"report: {path}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,285 @@
+"""The study's results: ``study.csv``, its Markdown tables and plot, from the cached runs.
+
+``python -m examples.sail.study --eth-ucy results/eth_ucy_modes --out docs/results``
+
+One row per (dataset, variant, ranking, subset), with the columns of `COLUMNS`: the number of
+seeds and of windows, minADE and minFDE (best of K, metres, mean over seeds of the subset's
+mean) and the mean paired change of minFDE against variant 0 of the same seed with its 95 %
+two-level bootstrap interval (`intervals.paired_change`; variant 0's own rows read 0).
+
+Rows of the controlled study (`synthetic_study`, ``--synthetic``) also rank by the world's
+own behaviour labels (``world``: one subset per rare behaviour, ``Rest`` the ordinary samples).
+ETH/UCY rows are over the pooled test windows of the five leave-one-out scenes (`pooled`),
+ranked by constant velocity's FDE (``cv``) and by variant 0 trained with a seed that is not
+compared (``plain_heldout``). Nothing is trained here: a run that is not cached is left out.
+``study_selection.md`` shows the validation-only choice among the objective's options
+(`selection`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import torch
+from torch import Tensor
+
+from longtail_contrast.attributes import tail_subsets
+
+from ..data.eth_ucy import SCENES
+from .intervals import paired_change
+from .pooled import PERCENTS, pooled_metrics, pooled_rankings
+from .selection import choose, selection_markdown, val_changes
+
+__all__ = ["COLUMNS", "eth_ucy_errors", "study_markdown", "study_rows", "write_study"]
+
+COLUMNS = (
+    "dataset",
+    "variant",
+    "ranking",
+    "subset",
+    "n_seeds",
+    "n_samples",
+    "minADE",
+    "minFDE",
+    "change_pct",
+    "ci_low_pct",
+    "ci_high_pct",
+)
+VARIANTS = ("0", "F", "Fw", "Fn", "Fp")
+Errors = dict[str, dict[int, dict[str, Tensor]]]  # variant → seed → metric → (W,)
+
+
+def eth_ucy_errors(
+    out: Path, seeds: list[int], scenes: list[str], variants: tuple[str, ...] = VARIANTS
+) -> Errors:
+    """Variant → seed → ``{"ade", "fde"}`` pooled test errors of every cached run that has
+    every scene (`pooled.pooled_metrics`)."""
+    errors: Errors = {}
+    for variant in variants:
+        for seed in seeds:
+            pooled = pooled_metrics(out, scenes, variant, seed, ("ade", "fde"))
+            if pooled is not None:
+                errors.setdefault(variant, {})[seed] = pooled
+    return errors
+
+
+def study_rows(
+    dataset: str, errors: Errors, subsets: dict[str, dict[str, Tensor]], *, resamples: int = 2000
+) -> list[dict[str, object]]:
+    """The rows of one dataset: every variant of ``errors`` (``"0"`` among them, the
+    reference) under every ranking → subset → ``(W,)`` bool mask of ``subsets``. A variant is
+    compared over the seeds it shares with variant 0."""
+    plain = errors.get("0", {})
+    rows: list[dict[str, object]] = []
+    for variant, runs in errors.items():
+        seeds = sorted(set(runs) & set(plain))
+        if not seeds:
+            continue
+        for ranking, masks in subsets.items():
+            for subset, mask in masks.items():
+                means = {
+                    metric: sum(float(runs[s][metric][mask].mean()) for s in seeds) / len(seeds)
+                    for metric in ("ade", "fde")
+                }
+                if variant == "0":
+                    change = (0.0, 0.0, 0.0)
+                else:
+                    change = paired_change(
+                        {s: runs[s]["fde"] for s in seeds},
+                        {s: plain[s]["fde"] for s in seeds},
+                        mask,
+                        resamples=resamples,
+                    )
+                row = {"dataset": dataset, "variant": variant, "ranking": ranking,
+                       "subset": subset, "n_seeds": len(seeds), "n_samples": int(mask.sum()),
+                       "minADE": means["ade"], "minFDE": means["fde"]}  # fmt: skip
+                rows.append(row | dict(zip(COLUMNS[-3:], change, strict=True)))
+    return rows
+
+
+def _cell(row: dict[str, object]) -> str:
+    if row["variant"] == "0":
+        return f"{row['minFDE']:.3f}"
+    return (
+        f"{row['minFDE']:.3f} ({row['change_pct']:+.1f} % "
+        f"[{row['ci_low_pct']:+.1f}, {row['ci_high_pct']:+.1f}])"
+    )
+
+
+def study_markdown(rows: list[dict[str, object]]) -> str:
+    """One table per (dataset, ranking): a row per variant, a column per subset with
+    minFDE and, for every variant but 0, its change against 0 and the interval."""
+    lines: list[str] = []
+    keys = list(dict.fromkeys((r["dataset"], r["ranking"]) for r in rows))
+    for dataset, ranking in keys:
+        block = [r for r in rows if (r["dataset"], r["ranking"]) == (dataset, ranking)]
+        subsets = list(dict.fromkeys(r["subset"] for r in block))
+        sizes = ", ".join(
+            f"{s} {next(r['n_samples'] for r in block if r['subset'] == s)}" for s in subsets
+        )
+        lines += [
+            f"### {dataset}, ranking `{ranking}`",
+            "",
+            f"minFDE (m) and its change against variant 0 of the same seed (%, negative is "
+            f"better, 95 % paired bootstrap interval). Windows: {sizes}."
+            + (
+                " A one-seed interval holds the windows' sampling only, not the spread between "
+                "seeds."
+                if any(r["n_seeds"] == 1 for r in block if r["variant"] != "0")
+                else ""
+            ),
+            "",
+            "| Variant | Seeds | " + " | ".join(subsets) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in subsets) + " |",
+        ]
+        for variant in dict.fromkeys(r["variant"] for r in block):
+            cells = {r["subset"]: r for r in block if r["variant"] == variant}
+            seeds = next(iter(cells.values()))["n_seeds"]
+            lines.append(
+                f"| {variant} | {seeds} | " + " | ".join(_cell(cells[s]) for s in subsets) + " |"
+            )
+        lines.append("")
+    return "\n".join(lines) if lines else "No run is cached yet.\n"
+
+
+def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
+    """Change of minFDE against variant 0 with its interval, per subset: one panel per
+    (dataset, ranking), one series per variant."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(dict.fromkeys((r["dataset"], r["ranking"]) for r in rows))
+    figure, axes = plt.subplots(
+        1, max(len(keys), 1), figsize=(4.5 * max(len(keys), 1), 3.6), squeeze=False
+    )
+    for axis, (dataset, ranking) in zip(axes[0], keys, strict=False):
+        block = [r for r in rows if (r["dataset"], r["ranking"]) == (dataset, ranking)]
+        subsets = list(dict.fromkeys(r["subset"] for r in block))
+        variants = [v for v in dict.fromkeys(r["variant"] for r in block) if v != "0"]
+        for offset, variant in enumerate(variants):
+            cells = {r["subset"]: r for r in block if r["variant"] == variant}
+            x = [i + 0.8 * (offset + 0.5) / len(variants) - 0.4 for i in range(len(subsets))]
+            y = [cells[s]["change_pct"] for s in subsets]
+            low = [cells[s]["change_pct"] - cells[s]["ci_low_pct"] for s in subsets]
+            high = [cells[s]["ci_high_pct"] - cells[s]["change_pct"] for s in subsets]
+            axis.errorbar(x, y, yerr=[low, high], fmt="o", capsize=3, label=variant)
+        axis.axhline(0.0, color="grey", linewidth=0.8)
+        axis.set_xticks(range(len(subsets)), subsets, rotation=45)
+        axis.set_ylabel("minFDE change vs variant 0 (%)")
+        axis.set_title(f"{dataset}, {ranking}")
+        axis.legend(fontsize=8)
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
+def write_study(rows: list[dict[str, object]], folder: Path) -> list[Path]:
+    """``study.csv``, ``study_tables.md`` and ``study.png`` in ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    table = folder / "study.csv"
+    with open(table, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: f"{v:.4f}" if isinstance(v, float) else v for k, v in row.items()})
+    tables = folder / "study_tables.md"
+    tables.write_text(study_markdown(rows))
+    return [table, tables, plot_study(rows, folder / "study.png")]
+
+
+def eth_ucy_rows(
+    out: Path, heldout_seed: int, seeds: list[int], scenes: tuple[str, ...] = SCENES
+) -> list[dict[str, object]]:
+    """The ETH/UCY rows of the cache ``out`` (`eth_ucy_benchmark`'s ``--out``), over
+    ``seeds`` but ``heldout_seed``, which ranks the ``plain_heldout`` tails."""
+    compared = [s for s in seeds if s != heldout_seed]
+    rankings = pooled_rankings(out, list(scenes), heldout_seed)
+    subsets = {name: tail_subsets(rank_by, PERCENTS) for name, rank_by in rankings.items()}
+    return study_rows("eth_ucy", eth_ucy_errors(out, compared, list(scenes)), subsets)
+
+
+def selected_epochs(
+    out: Path,
+    seeds: list[int],
+    scenes: tuple[str, ...] = SCENES,
+    variants: tuple[str, ...] = VARIANTS,
+) -> str:
+    """A Markdown table of the epochs the validation kept, per variant: how often each epoch
+    was kept over the cached (scene, seed) runs, and the share of runs that kept the last."""
+    lines = [
+        "| Variant | Runs | Kept epoch: runs | Kept the last epoch |",
+        "| --- | --- | --- | --- |",
+    ]
+    for variant in variants:
+        kept, last = [], 0
+        for scene in scenes:
+            for seed in seeds:
+                path = out / scene / f"{variant}-s{seed}.pt"
+                if path.exists():
+                    result = torch.load(path, weights_only=False)
+                    kept.append(int(result["epoch"]))
+                    last += int(result["epoch"]) == int(result["budget"]["epochs"])
+        if kept:
+            counts = ", ".join(f"{e}: {kept.count(e)}" for e in sorted(set(kept)))
+            lines.append(f"| {variant} | {len(kept)} | {counts} | {100 * last / len(kept):.0f} % |")
+    return "\n".join(lines) + "\n"
+
+
+def synthetic_rows(out: Path, heldout_seed: int, seeds: list[int]) -> list[dict[str, object]]:
+    """The rows of the controlled study's cache ``out`` (`synthetic_study`): rankings
+    ``world`` (the world's behaviour labels), ``cv`` and ``plain_heldout``, over ``seeds``
+    but ``heldout_seed``."""
+    from .synthetic import label_subsets
+
+    if not (out / "baselines.pt").exists():
+        return []
+    baselines = torch.load(out / "baselines.pt", weights_only=False)
+    errors: Errors = {}
+    for variant in VARIANTS:
+        for seed in seeds:
+            path = out / f"{variant}-s{seed}.pt"
+            if seed != heldout_seed and path.exists():
+                result = torch.load(path, weights_only=False)
+                errors.setdefault(variant, {})[seed] = {m: result[m] for m in ("ade", "fde")}
+    subsets = {
+        "world": label_subsets(baselines["labels"]),
+        "cv": tail_subsets(baselines["cv1"][1], PERCENTS),
+    }
+    heldout = out / f"0-s{heldout_seed}.pt"
+    if heldout.exists():
+        plain = torch.load(heldout, weights_only=False)["fde"]
+        subsets["plain_heldout"] = tail_subsets(plain, PERCENTS)
+    return study_rows("synthetic", errors, subsets)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--eth-ucy", type=Path, required=True, help="eth_ucy_benchmark's --out")
+    parser.add_argument(
+        "--synthetic", type=Path, default=None, help="synthetic_study's --out (optional)"
+    )
+    parser.add_argument("--heldout-seed", type=int, default=5)
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
+    parser.add_argument("--out", type=Path, default=Path("docs/results"))
+    args = parser.parse_args(argv)
+    rows = eth_ucy_rows(args.eth_ucy, args.heldout_seed, args.seeds)
+    if args.synthetic is not None:
+        rows += synthetic_rows(args.synthetic, args.heldout_seed, args.seeds)
+    for path in write_study(rows, args.out):
+        print(f"wrote {path}")
+    seeds = [s for s in args.seeds if s != args.heldout_seed]
+    (args.out / "study_epochs.md").write_text(selected_epochs(args.eth_ucy, seeds))
+    changes = val_changes(args.eth_ucy, list(SCENES), list(VARIANTS[1:]), seeds)
+    chosen = choose(changes) if changes else ""
+    (args.out / "study_selection.md").write_text(selection_markdown(changes, chosen))
+    print(f"wrote {args.out / 'study_selection.md'}" + (f": chose {chosen}" if chosen else ""))
+
+
+if __name__ == "__main__":
+    main()

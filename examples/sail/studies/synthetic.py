@@ -1,0 +1,181 @@
+"""The controlled study: SAIL on the generated traffic world, whose rare behaviours are known.
+
+``python -m examples.sail.synthetic_study --dataroot data/nuscenes-study --out results/synthetic``
+
+The world of the demo (`traffic_world`, written in the nuScenes schema and read through
+nuscenes-devkit) with longer scenes, so that the test split (``mini_val``) is large enough for
+a Top 1 % of at least 100 samples. Each agent's rare behaviour (hard braking, lane change,
+sharp turn, near miss) is labelled by construction (`traffic_world.sample_behaviour`), so the
+tails can be read by the world's labels (`world_labels`) as well as by the paper's rankings.
+
+Each (variant, seed) trains on ``mini_train`` at the demo's budget (8 epochs of a fresh random
+subset per epoch, warm-up 2, re-clustering every epoch, K = 25, the mode scorer refitted after
+the last epoch, which is the one evaluated: the world has no validation split, so nothing is
+chosen here; the options come from the ETH/UCY validation choice). Every run is cached as
+``OUT/VARIANT-sSEED.pt`` (per-sample test errors, written atomically), with
+``OUT/baselines.pt`` (constant velocity's per-sample errors, the labels and the tokens), so an
+interrupted study resumes; `study` reads the cache.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from longtail_contrast.metrics import min_ade, min_fde
+
+from ..data.nuscenes_schema import ensure_database, prediction_tokens
+from ..data.traffic_world import BEHAVIOURS, WorldOptions, sample_behaviour, simulate_world
+from ..model.baselines import constant_velocity
+from ..model.predictor import SAILConfig
+from ..report.evaluate import sample_errors
+from ..training.trainer import Prepared, TrainConfig, Trainer, prepare
+from .run_cache import is_cached, save_result
+from .variants import TRAINED, with_variant
+
+__all__ = ["SyntheticBudget", "run", "variant_config", "world_labels"]
+
+MODES = 25
+
+
+@dataclass(frozen=True)
+class SyntheticBudget:
+    """The world and what one run may spend (the demo: 8 epochs, warm-up 2, re-clustering 1,
+    every one of its ~3,500 training samples per epoch)."""
+
+    scene_seconds: float = 160.0
+    world_seed: int = 0
+    epochs: int = 8
+    samples_per_epoch: int = 4096
+    warmup_epochs: int = 2
+    recluster_every: int = 1
+
+
+def world_labels(seed: int, options: WorldOptions) -> dict[str, str]:
+    """Prediction token → behaviour label (one of `traffic_world.BEHAVIOURS`) of every
+    prediction sample of the world ``seed`` with ``options`` (the world is a pure function of
+    them, so it is simulated again rather than stored)."""
+    world = simulate_world(seed, options)
+    labels = {}
+    for scene in world.scenes:
+        pairs = scene.prediction_samples()
+        for token, (agent, sample) in zip(prediction_tokens(scene, seed), pairs, strict=True):
+            labels[token] = sample_behaviour(scene.agents[agent], sample)
+    return labels
+
+
+def variant_config(
+    variant: str, seed: int, budget: SyntheticBudget, history_steps: int, future_steps: int
+) -> TrainConfig:
+    """The demo's training configuration with ``variant``'s fields."""
+    config = TrainConfig(
+        epochs=budget.epochs,
+        seed=seed,
+        warmup_epochs=budget.warmup_epochs,
+        recluster_every=budget.recluster_every,
+        samples_per_epoch=budget.samples_per_epoch,
+        model=SAILConfig(num_modes=MODES, history_steps=history_steps, future_steps=future_steps),
+    )
+    return with_variant(config, variant)
+
+
+def baselines(test: Prepared, labels: dict[str, str]) -> dict[str, object]:
+    """Constant velocity's per-sample ``(ade, fde)`` on ``test``, each sample's world label
+    and the tokens."""
+    samples = test.samples
+    positions = constant_velocity(samples.history, samples.future.shape[1], samples.history_valid)
+    future, valid = samples.future, samples.future_valid
+    missing = [token for token in samples.tokens if token not in labels]
+    if missing:
+        raise ValueError(f"{len(missing)} test samples have no world label, e.g. {missing[0]}")
+    return {
+        "cv1": (min_ade(positions, future, valid), min_fde(positions, future, valid)),
+        "labels": [labels[token] for token in samples.tokens],
+        "tokens": samples.tokens,
+    }
+
+
+def run(
+    dataroot: Path,
+    out: Path,
+    variants: list[str],
+    seeds: list[int],
+    budget: SyntheticBudget,
+    *,
+    world_options: dict[str, float] | None = None,
+) -> None:
+    """Every missing (variant, seed) run, cached as it finishes. ``world_options`` are
+    further `WorldOptions` fields (e.g. fewer vehicles, for a quick check)."""
+    from ..data.nuscenes_source import NuScenesSource
+
+    wanted = [
+        (variant, seed)
+        for seed in seeds
+        for variant in variants
+        if not is_cached(out / f"{variant}-s{seed}.pt", budget)
+    ]
+    if not wanted and (out / "baselines.pt").exists():
+        return
+    options = {"scene_seconds": budget.scene_seconds, **(world_options or {})}
+    ensure_database(dataroot, seed=budget.world_seed, **options)
+    train, test = (
+        prepare(NuScenesSource(dataroot, "v1.0-mini", split).samples())
+        for split in ("mini_train", "mini_val")
+    )
+    if not (out / "baselines.pt").exists():
+        labels = world_labels(budget.world_seed, WorldOptions.from_kwargs(**options))
+        save_result(baselines(test, labels), out / "baselines.pt")
+    steps = train.samples.history.shape[1], train.samples.future.shape[1]
+    for variant, seed in wanted:
+        print(f"synthetic {variant} seed {seed}: training", flush=True)
+        start = time.perf_counter()
+        trainer = Trainer(variant_config(variant, seed, budget, *steps), train)
+        while trainer.epoch < budget.epochs:
+            trainer.train_epoch()  # the last one refits the mode scorer
+        result = sample_errors(trainer.model, test)
+        result |= {
+            "budget": asdict(budget),
+            "seconds": time.perf_counter() - start,
+            "log": trainer.log,
+        }
+        save_result(result, out / f"{variant}-s{seed}.pt")
+        print(
+            f"synthetic {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
+            f"{float(result['fde'].mean()):.3f} ({result['seconds']:.0f} s)",
+            flush=True,
+        )
+
+
+def label_subsets(labels: list[str]) -> dict[str, torch.Tensor]:
+    """The ``world`` subsets: one ``(N,)`` bool mask per rare behaviour present, ``"Rest"``
+    (the ordinary samples) and ``"All"``."""
+    names = torch.tensor([BEHAVIOURS.index(label) for label in labels])
+    subsets = {
+        name: names == index
+        for index, name in enumerate(BEHAVIOURS)
+        if name != "ordinary" and bool((names == index).any())
+    }
+    subsets["Rest"] = names == BEHAVIOURS.index("ordinary")
+    subsets["All"] = torch.ones(len(labels), dtype=torch.bool)
+    return subsets
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataroot", type=Path, default=Path("data/nuscenes-study"))
+    parser.add_argument("--out", type=Path, default=Path("results/synthetic"))
+    parser.add_argument("--variants", nargs="+", default=["0", "F"], choices=TRAINED)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--scene-seconds", type=float, default=SyntheticBudget.scene_seconds)
+    parser.add_argument("--epochs", type=int, default=SyntheticBudget.epochs)
+    args = parser.parse_args(argv)
+    budget = SyntheticBudget(scene_seconds=args.scene_seconds, epochs=args.epochs)
+    run(args.dataroot, args.out, args.variants, args.seeds, budget)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,1 @@
+"""Training on `LongTailObjective` (`trainer`) and the checkpoints it resumes from."""
