@@ -2,7 +2,7 @@ r"""The mode scorer of the SAIL predictor: the logit $\pi^k$ of each decoded mod
 
 The paper reads the mode probability from the decoder's state,
 $(c^k_t, s^k_t), \pi^k = \phi_{MLP}(h_t, h_0)$. Measured on a toy whose right mode is visible
-in the history (`tests/sail_example/test_sail_modes.py`), that head never learns the choice:
+in the history (`tests/sail_example/model/test_sail_modes.py`), that head never learns the choice:
 the GRU's last state barely varies across samples (its spread is about 1/20 of $h_0$'s), and
 $h_0 = F_{fused}$ is dominated by the learned mode queries, the scene entering as a small
 shift, so a shared MLP sees "which mode" but hardly "which scene". On the demo it ranked the

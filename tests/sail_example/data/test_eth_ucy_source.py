@@ -10,7 +10,7 @@ import torch
 
 from examples.sail.data.eth_ucy import FUTURE, OBSERVED, EthUcySource, read_tracks, read_windows
 
-SHARED = Path(__file__).resolve().parents[3] / "shared" / "data" / "eth_ucy"
+SHARED = Path(__file__).resolve().parents[4] / "shared" / "data" / "eth_ucy"
 
 
 def write_fixture(folder: Path) -> Path:
