@@ -89,12 +89,12 @@ MUTATIONS = (
     Mutation("heads scene max", "heads.py", "        return context.mean(dim=1)",
              "        return context.amax(dim=1)", HEADS),
     # attributes
-    Mutation("attributes forward difference velocity", "attributes/metrics.py",
+    Mutation("attributes forward difference velocity", "attributes/measures.py",
              "velocity = torch.cat([step[..., :1, :], step], dim=-2)",
              "velocity = torch.cat([step, step[..., -1:, :]], dim=-2)", ATTRIBUTES),
-    Mutation("attributes contact floor squared twice", "attributes/metrics.py",
+    Mutation("attributes contact floor squared twice", "attributes/measures.py",
              "floor = contact_distance**2", "floor = contact_distance**4", ATTRIBUTES),
-    Mutation("attributes complexity weights swapped", "attributes/metrics.py",
+    Mutation("attributes complexity weights swapped", "attributes/measures.py",
              "return alpha * components.max_jerk + beta * components.max_yaw_rate",
              "return beta * components.max_jerk + alpha * components.max_yaw_rate", ATTRIBUTES),
     # objective

@@ -3,7 +3,7 @@
 
 from .categories import CategoryThresholds, StateCategory, state_category
 from .flat import constant_velocity, flat_attributes
-from .metrics import (
+from .measures import (
     StateComponents,
     collision_risk,
     finite_difference_velocity,

@@ -7,7 +7,7 @@ import torch
 from torch import Tensor
 
 from .._checks import check_dt, check_labels, check_positions, check_valid
-from .metrics import collision_risk, prediction_error, state_complexity
+from .measures import collision_risk, prediction_error, state_complexity
 
 __all__ = ["constant_velocity", "flat_attributes"]
 
