@@ -15,7 +15,7 @@ from longtail_contrast import (
     NegativeQueue,
     PseudoLabelBalancedSampler,
 )
-from longtail_contrast._checks import check_count, check_fraction, connected_zero
+from longtail_contrast.checks import check_count, check_fraction, connected_zero
 
 SIZED = {
     "AMCLLoss": lambda value: AMCLLoss(value),

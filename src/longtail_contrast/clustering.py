@@ -21,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from . import distributed
-from ._checks import check_choice, check_count, check_features, check_labels
+from .checks import check_choice, check_count, check_features, check_labels
 from .kmeans import Points, assign, kmeans_faiss, lloyd, seed
 
 __all__ = ["EvolvingFeatureClustering"]

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
-from ._checks import (
+from .checks import (
     REDUCTIONS,
     check_choice,
     check_count,

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from ._checks import check_labels, check_valid
+from .checks import check_labels, check_valid
 
 __all__ = ["AgentIndexMap", "agent_indices"]
 

@@ -13,10 +13,10 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor
 
-from ._checks import check_choice, check_features, check_positions, check_valid, compute_dtype
 from .attributes._kinematics import last_valid_index
 from .attributes.categories import StateCategory
 from .attributes.tails import tail_subsets
+from .checks import check_choice, check_features, check_positions, check_valid, compute_dtype
 
 __all__ = [
     "category_table",

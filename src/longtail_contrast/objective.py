@@ -26,7 +26,7 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from ._checks import (
+from .checks import (
     SCALAR_REDUCTIONS,
     check_choice,
     check_features,

@@ -10,7 +10,7 @@ from torch import Tensor
 from torch.utils.data import Sampler
 
 from . import distributed
-from ._checks import check_count
+from .checks import check_count
 
 __all__ = ["PseudoLabelBalancedSampler"]
 

@@ -32,6 +32,7 @@ from torch import Tensor, nn
 from torch.nn import functional as F
 
 from longtail_contrast import AttributeHeads
+from longtail_contrast.checks import check_positions, check_valid, describe
 
 from .lanes import LaneGraph, LaneGraphEncoder
 from .layers import AgentEncoder, SceneInteractor, last_valid, mlp
@@ -358,50 +359,24 @@ class SAILPredictor(nn.Module):
         neighbours: Tensor,
         neighbours_valid: Tensor | None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The library's checks (`longtail_contrast.checks`) on every input; the neighbours
+        cut to the observed steps and zeroed where invalid."""
         steps = self.config.history_steps
-        if (
-            not isinstance(history, Tensor)
-            or history.dim() != 3
-            or history.shape[1:]
-            != (
-                steps,
-                2,
-            )
-        ):
-            raise ValueError(f"history must be (N, {steps}, 2), got {_shape(history)}")
+        check_positions("history", history, f"(N, {steps}, 2)", 3)
         n = history.shape[0]
-        if not torch.isfinite(history).all():
-            raise ValueError("history must be finite (pad with zeros, never NaN)")
-        if history_valid is None:
-            history_valid = torch.ones(n, steps, dtype=torch.bool, device=history.device)
-        elif history_valid.dtype != torch.bool or history_valid.shape != (n, steps):
+        if history.shape[1] != steps:
+            raise ValueError(f"history must be (N, {steps}, 2), got {tuple(history.shape)}")
+        history_valid = check_valid("history_valid", history_valid, (n, steps), history.device)
+        check_positions("neighbours", neighbours, f"(N, A, T >= {steps}, 2)", 4)
+        if neighbours.shape[0] != n or neighbours.shape[2] < steps:
             raise ValueError(
-                f"history_valid must be a bool (N, {steps}) = ({n}, {steps}) tensor, got "
-                f"{history_valid.dtype} {tuple(history_valid.shape)}"
+                f"neighbours must be (N, A, T >= {steps}, 2) with N = {n}, "
+                f"got {tuple(neighbours.shape)}"
             )
-        if (
-            not isinstance(neighbours, Tensor)
-            or neighbours.dim() != 4
-            or neighbours.shape[0] != n
-            or neighbours.shape[2] < steps
-            or neighbours.shape[3] != 2
-        ):
-            raise ValueError(
-                f"neighbours must be (N, A, T >= {steps}, 2) with N = {n}, got {_shape(neighbours)}"
-            )
-        if neighbours_valid is None:
-            neighbours_valid = torch.ones(
-                neighbours.shape[:3], dtype=torch.bool, device=neighbours.device
-            )
-        elif neighbours_valid.dtype != torch.bool or neighbours_valid.shape != neighbours.shape[:3]:
-            raise ValueError(
-                f"neighbours_valid must be a bool {tuple(neighbours.shape[:3])} tensor, got "
-                f"{neighbours_valid.dtype} {tuple(neighbours_valid.shape)}"
-            )
-        neighbours_valid = neighbours_valid[:, :, :steps]
+        neighbours_valid = check_valid(
+            "neighbours_valid", neighbours_valid, tuple(neighbours.shape[:3]), neighbours.device
+        )[:, :, :steps]
         neighbours = neighbours[:, :, :steps] * neighbours_valid.unsqueeze(-1).to(history.dtype)
-        if not torch.isfinite(neighbours).all():
-            raise ValueError("neighbours must be finite (pad with zeros, never NaN)")
         return history, history_valid, neighbours, neighbours_valid
 
     def _check_lanes(self, lanes: LaneGraph, n: int) -> LaneGraph:
@@ -410,7 +385,7 @@ class SAILPredictor(nn.Module):
         f = self.config.lane_features
         nodes = lanes.nodes
         if nodes.dim() != 3 or nodes.shape[0] != n or nodes.shape[2] != f:
-            raise ValueError(f"lanes.nodes must be (N, L, {f}) with N = {n}, got {_shape(nodes)}")
+            raise ValueError(f"lanes.nodes must be (N, L, {f}) with N = {n}, got {describe(nodes)}")
         length = nodes.shape[1]
         for name, mask, shape in (
             ("adjacency", lanes.adjacency, (n, length, length)),
@@ -419,7 +394,3 @@ class SAILPredictor(nn.Module):
             if mask is not None and (mask.dtype != torch.bool or mask.shape != shape):
                 raise ValueError(f"lanes.{name} must be a bool {shape} tensor or None")
         return lanes
-
-
-def _shape(x: object) -> str:
-    return str(tuple(x.shape)) if isinstance(x, Tensor) else type(x).__name__

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from .._checks import check_dt, check_positions, check_valid, compute_dtype
+from ..checks import check_dt, check_positions, check_valid, compute_dtype
 from ._kinematics import motion, wrap_angle
 
 __all__ = ["CategoryThresholds", "StateCategory", "state_category"]

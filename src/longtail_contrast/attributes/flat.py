@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from .._checks import check_dt, check_labels, check_positions, check_valid
+from ..checks import check_dt, check_labels, check_positions, check_valid
 from .measures import collision_risk, prediction_error, state_complexity
 
 __all__ = ["constant_velocity", "flat_attributes"]

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from .._checks import check_dt, check_positions, check_valid, compute_dtype
+from ..checks import check_dt, check_positions, check_valid, compute_dtype
 from ._kinematics import last_valid_index, motion
 
 __all__ = [

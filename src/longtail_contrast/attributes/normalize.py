@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from .._checks import check_choice, check_features, check_valid
+from ..checks import check_choice, check_features, check_valid
 
 __all__ = ["AttributeNormalizer"]
 

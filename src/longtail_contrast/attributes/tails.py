@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from .._checks import check_features, check_valid
+from ..checks import check_features, check_valid
 
 __all__ = ["tail_mask", "tail_subsets"]
 

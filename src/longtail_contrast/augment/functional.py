@@ -26,7 +26,7 @@ import numbers
 import torch
 from torch import Tensor
 
-from .._checks import check_choice, check_positions, check_valid, compute_dtype
+from ..checks import check_choice, check_positions, check_valid, compute_dtype
 
 __all__ = ["random_mask", "shift", "simplify", "subset"]
 

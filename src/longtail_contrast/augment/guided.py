@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
-from .._checks import (
+from ..checks import (
     check_choice,
     check_count,
     check_features,

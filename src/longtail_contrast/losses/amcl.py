@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
-from .._checks import (
+from ..checks import (
     REDUCTIONS,
     check_choice,
     check_count,

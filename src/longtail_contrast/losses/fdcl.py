@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from .._checks import (
+from ..checks import (
     REDUCTIONS,
     check_choice,
     check_features,

@@ -233,8 +233,10 @@ def test_bad_input_is_rejected() -> None:
         model(torch.randn(2, 7, 2), None, batch["neighbours"], None)
     with pytest.raises(ValueError, match="neighbours"):
         model(batch["history"], None, torch.randn(3, 1, 8, 2), None)
-    with pytest.raises(ValueError, match="history_valid"):
+    with pytest.raises(TypeError, match="history_valid must be a bool tensor"):
         model(batch["history"], torch.ones(2, 8), batch["neighbours"], None)
+    with pytest.raises(ValueError, match="history contains NaN"):
+        model(torch.full((2, 8, 2), float("nan")), None, batch["neighbours"], None)
     with pytest.raises(ValueError, match="heads"):
         SAILConfig(dim=30, heads=4)
 
