@@ -750,3 +750,11 @@ def test_the_first_clustering_numbers_clusters_by_decreasing_size(backend: str) 
     efc = clustered(features, backend=backend, num_clusters=4)
     sizes = efc.cluster_sizes.tolist()
     assert sizes == sorted(sizes, reverse=True) == [300, 120, 40, 10]
+
+
+def test_recluster_of_an_empty_bank_raises_and_changes_nothing() -> None:
+    efc = EvolvingFeatureClustering(6, 2)
+    before = cloned_state(efc)
+    with pytest.raises(ValueError, match="nothing to cluster"):
+        efc.recluster(3)
+    assert_same_state(cloned_state(efc), before)

@@ -268,6 +268,8 @@ class EvolvingFeatureClustering(nn.Module):
         clustering is recorded at `last_epoch` (-1 before any scheduled one). Nothing
         changes until the clustering has succeeded.
         """
+        if not self._any_seen():
+            raise ValueError("nothing to cluster: no row of the bank has been written (update)")
         new_assignments = torch.full_like(self.assignments, -1)
         new_centroids = torch.zeros_like(self.centroids)
         new_valid = torch.zeros_like(self.centroid_valid)
