@@ -162,7 +162,14 @@ def assign(
     labels = torch.empty(points.count, dtype=torch.long, device=points.device)
     distances = torch.empty(points.count, device=points.device)
     sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
-    chunk_sums = torch.empty(k, points.dim, device=points.device)
+    # the sums run point by point in float64, so that they do not depend on the chunks or on
+    # how the points are sharded (up to the rounding of one float64 addition per rank)
+    wide = torch.empty(
+        min(_CHUNK_ROWS, max(points.count, 1)),
+        points.dim,
+        dtype=torch.float64,
+        device=points.device,
+    )
     counts = torch.zeros(k, dtype=torch.float64, device=points.device)
     for where, chunk in points.chunks():
         # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
@@ -171,7 +178,7 @@ def assign(
         labels[where] = nearest
         distances[where] = (best + points.norms[where]).clamp(min=0)
         if accumulate:
-            sums += chunk_sums.zero_().index_add_(0, nearest, chunk)
+            sums.index_add_(0, nearest, wide[: chunk.shape[0]].copy_(chunk))
             counts += torch.bincount(nearest, minlength=k)
     if accumulate:
         points.all_reduce(sums)
