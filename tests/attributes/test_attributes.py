@@ -1272,3 +1272,15 @@ def test_bad_input_raises_value_error_naming_the_argument(name: str) -> None:
 def test_bad_mask_dtype_raises_type_error(name: str) -> None:
     with pytest.raises(TypeError):
         TYPE_ERRORS[name]()
+
+
+def test_velocities_are_backward_differences_with_a_forward_one_at_the_first_step() -> None:
+    """v_t = (c_t - c_{t-1}) / dt, and v_0 = (c_1 - c_0) / dt (SAIL's finite differences)."""
+    from longtail_contrast.attributes import finite_difference_velocity
+
+    x = torch.tensor([0.0, 1.0, 3.0, 6.0])
+    positions = torch.stack([x, 2 * x], dim=-1).unsqueeze(0)  # (1, 4, 2)
+    velocity, valid = finite_difference_velocity(positions, torch.ones(1, 4, dtype=torch.bool), 0.5)
+    assert velocity[0, :, 0].tolist() == [2.0, 2.0, 4.0, 6.0]
+    assert velocity[0, :, 1].tolist() == [4.0, 4.0, 8.0, 12.0]
+    assert valid.all()

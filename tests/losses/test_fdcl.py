@@ -656,3 +656,11 @@ def test_bad_constructor_argument_raises_value_error_naming_it(
 ) -> None:
     with pytest.raises(ValueError, match=name):
         FDCLLoss(**kwargs)
+
+
+def test_labels_below_minus_one_are_refused() -> None:
+    """-1 means "no pseudo-label yet"; anything lower is a bug upstream, not a label."""
+    features = torch.randn(3, 2, 4)
+    FDCLLoss()(features, torch.tensor([0, -1, 1]))
+    with pytest.raises(ValueError, match=r"labels must be >= 0, or -1"):
+        FDCLLoss()(features, torch.tensor([0, -2, 1]))
