@@ -758,3 +758,15 @@ def test_recluster_of_an_empty_bank_raises_and_changes_nothing() -> None:
     with pytest.raises(ValueError, match="nothing to cluster"):
         efc.recluster(3)
     assert_same_state(cloned_state(efc), before)
+
+
+def test_a_checkpoint_from_before_sharding_loads_as_one_whole_bank() -> None:
+    efc = EvolvingFeatureClustering(6, 2, warmup_epochs=0)
+    efc.update(torch.randn(6, 2), torch.arange(6))
+    efc.recluster(0)
+    old = {k: v for k, v in efc.state_dict().items() if k != "shard_layout"}
+    old["assignments"] = old["assignments"].long()  # int64 then
+    restored = EvolvingFeatureClustering(6, 2, warmup_epochs=0)
+    restored.load_state_dict(old)
+    assert torch.equal(restored.labels(torch.arange(6)), efc.labels(torch.arange(6)))
+    assert restored.assignments.dtype == torch.int32

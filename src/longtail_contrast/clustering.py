@@ -408,6 +408,9 @@ class EvolvingFeatureClustering(nn.Module):
     def _load_from_state_dict(
         self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any
     ) -> None:
+        if prefix + "shard_layout" not in state_dict and prefix + "bank" in state_dict:
+            # a checkpoint from before the bank could be sharded holds one whole bank
+            state_dict[prefix + "shard_layout"] = torch.tensor([0, 1])
         layout = state_dict.get(prefix + "shard_layout")
         if layout is not None and not torch.equal(layout.cpu(), self.shard_layout.cpu()):
             rank, count = layout.tolist()
