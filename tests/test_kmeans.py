@@ -7,7 +7,7 @@ import math
 
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from sklearn.metrics import adjusted_rand_score
 
@@ -20,12 +20,18 @@ def squared(a: list[float], b: list[float]) -> float:
     return sum((x - y) ** 2 for x, y in zip(a, b, strict=True))
 
 
-def literal_seed(points: list[list[float]], k: int, generator: torch.Generator) -> list[int]:
-    """Greedy k-means++ drawing from ``generator`` exactly as documented; the chosen rows."""
-    n, candidates = len(points), 2 + int(math.log(k))
-    chosen = [int(torch.randint(n, (1,), generator=generator))]
-    closest = [squared(p, points[chosen[0]]) for p in points]
-    for _ in range(1, k):
+def literal_seed(
+    points: list[list[float]], chosen: list[list[float]], generator: torch.Generator
+) -> None:
+    """Replay greedy k-means++ with ``generator``'s draws exactly as documented and check that
+    each of the ``chosen`` centroids is a best candidate of its step. Two candidates can lower
+    the total equally (each only captures the other): then either is right, and the replay
+    goes on with the one chosen."""
+    n, k, candidates = len(points), len(chosen), 2 + int(math.log(len(chosen)))
+    first = int(torch.randint(n, (1,), generator=generator))
+    assert chosen[0] == points[first]
+    closest = [squared(p, points[first]) for p in points]
+    for step in range(1, k):
         total = sum(closest)
         if total <= 0:
             picks = torch.randint(n, (candidates,), generator=generator).tolist()
@@ -42,10 +48,11 @@ def literal_seed(points: list[list[float]], k: int, generator: torch.Generator) 
                 picks.append(pick)
         sums = [sum(min(c, squared(p, points[pick])) for c, p in zip(closest, points, strict=True))
                 for pick in picks]  # fmt: skip
-        best = picks[sums.index(min(sums))]
-        chosen.append(best)
-        closest = [min(c, squared(p, points[best])) for c, p in zip(closest, points, strict=True)]
-    return chosen
+        best = [pick for pick, value in zip(picks, sums, strict=True)
+                if value <= min(sums) + 1e-6 * max(total, 1.0)]  # fmt: skip
+        assert chosen[step] in [points[pick] for pick in best], f"step {step}"
+        centre = chosen[step]
+        closest = [min(c, squared(p, centre)) for c, p in zip(closest, points, strict=True)]
 
 
 def literal_lloyd(points: list[list[float]], centres: list[list[float]], niter: int) -> tuple:
@@ -85,14 +92,15 @@ def blobs(seed: int, n: int, dim: int, k: int) -> torch.Tensor:
 @given(
     seed=st.integers(0, 10_000), n=st.integers(2, 40), dim=st.integers(1, 5), k=st.integers(1, 6)
 )
+@example(seed=148, n=4, dim=4, k=2)  # a tie: the two candidates lower the total equally
 def test_seeding_draws_the_literal_greedy_kmeans_plus_plus_rows(
     seed: int, n: int, dim: int, k: int
 ) -> None:
     features = blobs(seed, n, dim, 3)
     k = min(k, n)
     got = kmeans_plus_plus(features, k, torch.Generator().manual_seed(seed))
-    rows = literal_seed(features.double().tolist(), k, torch.Generator().manual_seed(seed))
-    assert torch.equal(got, features[rows])
+    assert got.shape == (k, dim) and got.dtype == torch.float32
+    literal_seed(features.tolist(), got.tolist(), torch.Generator().manual_seed(seed))
 
 
 def test_seeding_of_duplicate_points_draws_uniformly() -> None:
