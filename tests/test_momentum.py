@@ -239,3 +239,18 @@ def test_forward_passes_keyword_arguments_through() -> None:
     encoder = MomentumEncoder(Scaled(), CosineMomentumSchedule())
     x = torch.randn(2, 3)
     torch.testing.assert_close(encoder(x, scale=3.0), 3.0 * encoder(x))
+
+
+@pytest.mark.parametrize("change", ["shape", "meta"])
+def test_an_update_after_the_online_module_changed_raises_and_changes_nothing(change: str) -> None:
+    online = torch.nn.Sequential(torch.nn.Linear(3, 4), torch.nn.Linear(4, 2))
+    key_encoder = MomentumEncoder(online, CosineMomentumSchedule(total=10))
+    before = {name: value.clone() for name, value in key_encoder.state_dict().items()}
+    if change == "shape":
+        online[1].weight = torch.nn.Parameter(torch.zeros(5, 4))
+    else:
+        online.to("meta")
+    with pytest.raises(RuntimeError, match="the online module changed"):
+        key_encoder.update(0.5)
+    for name, value in key_encoder.state_dict().items():
+        assert torch.equal(value, before[name]), name

@@ -122,6 +122,15 @@ class MomentumEncoder(nn.Module):
             raise RuntimeError(
                 "the online module's structure changed since MomentumEncoder was built"
             )
+        # every pair checked before the copy moves, so that a failed update changes nothing
+        pairs = zip(online_params + online_buffers, target_params + target_buffers, strict=True)
+        for online_tensor, target_tensor in pairs:
+            if online_tensor.is_meta or online_tensor.shape != target_tensor.shape:
+                raise RuntimeError(
+                    "the online module changed since MomentumEncoder was built: a tensor of "
+                    f"shape {tuple(target_tensor.shape)} is now {tuple(online_tensor.shape)}"
+                    + (" on the meta device" if online_tensor.is_meta else "")
+                )
         if target_params:
             torch._foreach_mul_(target_params, momentum)
             torch._foreach_add_(target_params, online_params, alpha=1.0 - momentum)

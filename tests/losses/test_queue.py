@@ -246,3 +246,21 @@ QueueAgainstDeque.TestCase.settings = settings(
     max_examples=40, stateful_step_count=15, deadline=None
 )
 TestQueueAgainstDeque = QueueAgainstDeque.TestCase
+
+
+@pytest.mark.parametrize(
+    ("keys", "indices", "match"),
+    [
+        (torch.tensor([[float("nan"), 0.0]]), None, "keys contains NaN or inf"),
+        (torch.tensor([[float("inf"), 0.0]]), None, "keys contains NaN or inf"),
+        (torch.ones(1, 2), torch.tensor([-5]), "indices must be dataset indices >= 0, or -1"),
+    ],
+)
+def test_bad_keys_or_indices_are_refused_and_leave_the_queue_unchanged(keys, indices, match):
+    queue = NegativeQueue(4, 2)
+    queue.enqueue(torch.ones(2, 2), torch.tensor([0, 1]))
+    before = {name: value.clone() for name, value in queue.state_dict().items()}
+    with pytest.raises(ValueError, match=match):
+        queue.enqueue(keys, indices)
+    for name, value in queue.state_dict().items():
+        assert torch.equal(value, before[name]), name

@@ -9,6 +9,7 @@ from torch import Tensor, nn
 from .. import distributed
 from ..checks import (
     REDUCTIONS,
+    all_finite,
     check_choice,
     check_count,
     check_features,
@@ -78,6 +79,10 @@ class NegativeQueue(nn.Module):
             indices = torch.full((batch,), -1, dtype=torch.long, device=self.indices.device)
         else:
             check_labels("indices", indices, batch)
+            if batch and int(indices.min()) < -1:
+                raise ValueError("indices must be dataset indices >= 0, or -1 for unknown")
+        if batch and not all_finite(keys):
+            raise ValueError("keys contains NaN or inf")
         if batch == 0:
             return
         skipped = max(batch - self.size, 0)
