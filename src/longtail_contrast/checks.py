@@ -28,9 +28,8 @@ def check_positive(name: str, value: float) -> float:
 def check_count(name: str, value: int, minimum: int = 1) -> int:
     """Return ``value`` as an int, raising unless it is an integer (Python or NumPy, not a
     bool) ``>= minimum``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    if int(value) < minimum:
+    integer = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    if not integer or int(value) < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 

@@ -45,6 +45,8 @@ class Points:
         This rank's points.
     total : int
         Every rank's points.
+    rank : int
+        This process's rank among the ranks holding points (0 unsharded).
     offset : int
         Global position of this rank's first point.
     norms : Tensor
@@ -62,7 +64,8 @@ class Points:
             local = torch.tensor([self.count], dtype=torch.long, device=data.device)
             counts = [int(c) for c in distributed.gather_concat(local)]
         self.counts = counts
-        self.offset = sum(counts[: distributed.rank()]) if self.sharded else 0
+        self.rank = distributed.rank() if self.sharded else 0
+        self.offset = sum(counts[: self.rank])
         self.total = sum(counts)
         # chunks are read into these buffers: a new chunk-sized tensor per read would cost
         # the allocator (page faults) several times the copy itself
@@ -162,15 +165,12 @@ def assign(
     labels = torch.empty(points.count, dtype=torch.long, device=points.device)
     distances = torch.empty(points.count, device=points.device)
     sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
-    # the sums run point by point in float64, so that they do not depend on the chunks or on
-    # how the points are sharded (up to the rounding of one float64 addition per rank)
-    wide = torch.empty(
-        min(_CHUNK_ROWS, max(points.count, 1)),
-        points.dim,
-        dtype=torch.float64,
-        device=points.device,
-    )
     counts = torch.zeros(k, dtype=torch.float64, device=points.device)
+    if accumulate:
+        # the sums run point by point in float64, so that they do not depend on the chunks or
+        # on how the points are sharded (up to the rounding of one float64 addition per rank)
+        rows = min(_CHUNK_ROWS, max(points.count, 1))
+        wide = torch.empty(rows, points.dim, dtype=torch.float64, device=points.device)
     for where, chunk in points.chunks():
         # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
         partial = (chunk @ minus_twice).add_(centroid_norms)
@@ -231,7 +231,7 @@ def seed(points: Points, num_clusters: int, generator: torch.Generator) -> Tenso
         cumulative = closest.double().cumsum(0)
         totals = torch.zeros(len(points.counts), dtype=torch.float64, device=points.device)
         if points.count:
-            totals[distributed.rank() if points.sharded else 0] = cumulative[-1]
+            totals[points.rank] = cumulative[-1]
         ends = points.all_reduce(totals).cumsum(0)  # each rank's end in the global cumulative
         if float(ends[-1]) <= 0:  # every point coincides with a centroid: duplicates
             picks = torch.randint(
@@ -256,11 +256,10 @@ def _inverse_cdf(points: Points, cumulative: Tensor, ends: Tensor, targets: Tens
     holding = (torch.tensor(points.counts, device=points.device) > 0).nonzero().squeeze(1)
     # the ranks' ends rise; among the ranks that hold points, the first that reaches the target
     owner = holding[torch.searchsorted(ends[holding], targets).clamp(max=holding.numel() - 1)]
-    me = distributed.rank() if points.sharded else 0
     picks = torch.zeros(targets.shape[0], dtype=torch.long, device=points.device)
-    mine = owner == me
+    mine = owner == points.rank
     if bool(mine.any()):
-        start = ends[me - 1] if me > 0 else ends.new_zeros(())
+        start = ends[points.rank - 1] if points.rank > 0 else ends.new_zeros(())
         local = torch.searchsorted(start + cumulative, targets[mine])
         picks[mine] = points.offset + local.clamp(max=points.count - 1)
     return points.all_reduce(picks)
