@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
 
 import torch
 from torch import Tensor
@@ -65,6 +66,23 @@ def check_choice(name: str, value: str, choices: Sequence[str]) -> str:
     return value
 
 
+@contextmanager
+def argument_names(names: Mapping[str, str]) -> Iterator[None]:
+    """Re-raise a component's ``ValueError``/``TypeError`` under the caller's argument names.
+
+    A composite (e.g. `LongTailObjective`) builds components whose checks name *their*
+    parameters; every message here starts with the parameter's name, so ``names`` maps it to
+    the name the user passed (``{"seed": "efc_seed"}``).
+    """
+    try:
+        yield
+    except (ValueError, TypeError) as error:
+        first, space, rest = str(error).partition(" ")
+        if first not in names:
+            raise
+        raise type(error)(names[first] + space + rest) from error
+
+
 def check_features(name: str, x: Tensor, shape: str, ndim: int) -> None:
     """Raise unless ``x`` is a floating tensor of rank ``ndim`` with finite entries.
 
@@ -76,8 +94,19 @@ def check_features(name: str, x: Tensor, shape: str, ndim: int) -> None:
         raise ValueError(f"{name} must be {shape}, got {tuple(x.shape)}")
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating tensor, got {x.dtype}")
+    check_not_meta(name, x)
     if not all_finite(x):
         raise ValueError(f"{name} contains NaN or inf")
+
+
+def check_not_meta(name: str, x: Tensor) -> None:
+    """Raise unless ``x`` holds values: the library computes on data (its checks, masks and
+    clusterings read values), so a ``meta`` tensor gets this one error everywhere."""
+    if x.is_meta:
+        raise ValueError(
+            f"{name} is a meta tensor (shape only, no values): longtail_contrast computes on "
+            "data; materialise it first (e.g. module.to_empty(device=...) and initialise)"
+        )
 
 
 def all_finite(x: Tensor) -> bool:
@@ -92,6 +121,18 @@ def all_finite(x: Tensor) -> bool:
     if bool(torch.isfinite(total)):
         return True
     return bool(torch.isfinite(x).all())
+
+
+def check_result(name: str, result: Tensor) -> Tensor:
+    """Return ``result``, raising where finite inputs gave inf or NaN: an overflow of the
+    compute dtype (e.g. squared distances of coordinates near 1e19 in float32), which would
+    otherwise pass silently into a loss or a table."""
+    if not all_finite(result):
+        raise ValueError(
+            f"{name} overflows {result.dtype} on these inputs (finite, but too large or "
+            "divided by too small a step): rescale them, or pass float64"
+        )
+    return result
 
 
 def check_positions(name: str, x: Tensor, shape: str, ndim: int) -> None:
@@ -112,19 +153,23 @@ def check_valid(
         raise TypeError(f"{name} must be a bool tensor of shape {shape}, got {got}")
     if tuple(valid.shape) != tuple(shape):
         raise ValueError(f"{name} must be {tuple(shape)}, got {tuple(valid.shape)}")
+    check_not_meta(name, valid)
     if valid.device != device:
         raise ValueError(f"{name} must be on {device} like the data, got {valid.device}")
     return valid
 
 
-def check_labels(name: str, labels: Tensor, n: int) -> None:
-    """Raise unless ``labels`` is a ``(n,)`` integer tensor."""
+def check_labels(name: str, labels: Tensor, n: int | None) -> None:
+    """Raise unless ``labels`` is a ``(n,)`` integer tensor (any length for ``n=None``)."""
+    shape = "(N,)" if n is None else f"({n},)"
     if not isinstance(labels, Tensor) or labels.is_floating_point() or labels.is_complex():
-        raise TypeError(f"{name} must be an integer tensor of shape ({n},), got {describe(labels)}")
+        got = describe(labels)
+        raise TypeError(f"{name} must be an integer tensor of shape {shape}, got {got}")
     if labels.dtype == torch.bool:
         raise TypeError(f"{name} must be an integer tensor, got torch.bool")
-    if labels.shape != (n,):
-        raise ValueError(f"{name} must be ({n},), got {tuple(labels.shape)}")
+    if labels.dim() != 1 or (n is not None and labels.shape[0] != n):
+        raise ValueError(f"{name} must be {shape}, got {tuple(labels.shape)}")
+    check_not_meta(name, labels)
 
 
 def compute_dtype(x: Tensor) -> torch.dtype:
@@ -149,13 +194,22 @@ def reduce_loss(per_item: Tensor, valid: Tensor, reduction: str, anchor: Tensor)
 
 
 def connected_zero(*tensors: Tensor) -> Tensor:
-    """A scalar 0 that is graph-connected to every one of ``tensors`` (``t.sum() * 0`` each):
-    a loss with nothing to average still reaches every parameter, so DDP with
-    ``find_unused_parameters=False`` sees a gradient (of 0) for each."""
-    total = tensors[0].sum() * 0
+    """A scalar 0 that is graph-connected to every one of ``tensors``: a loss with nothing to
+    average still reaches every parameter, so DDP with ``find_unused_parameters=False`` sees a
+    gradient (of 0) for each.
+
+    Each tensor enters through its first entry times 0 (the gradient of a slice is a zero
+    tensor of the whole shape): ``t.sum() * 0`` would be NaN where the sum of finite
+    entries overflows.
+    """
+    total = _first_times_zero(tensors[0])
     for tensor in tensors[1:]:
-        total = total + tensor.sum() * 0
+        total = total + _first_times_zero(tensor)
     return total
+
+
+def _first_times_zero(tensor: Tensor) -> Tensor:
+    return (tensor.reshape(-1)[:1] * 0).sum()
 
 
 def describe(x: object) -> str:

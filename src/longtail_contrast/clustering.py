@@ -152,6 +152,7 @@ class EvolvingFeatureClustering(nn.Module):
             ("warmup_epochs", warmup_epochs, 0),
             ("niter", niter, 1),
             ("n_init", n_init, 1),
+            ("seed", seed, 0),
         ):
             check_count(name, value, minimum)
         if recluster_every is not None:
@@ -248,7 +249,7 @@ class EvolvingFeatureClustering(nn.Module):
         the first time), only for an epoch later than the
         last clustering's, and only once a sample has been seen (on any rank).
         """
-        epoch = int(epoch)
+        epoch = check_count("epoch", epoch, 0)
         if epoch < self.warmup_epochs or epoch <= int(self.last_epoch):
             return False
         if self.recluster_every is None:
@@ -268,6 +269,8 @@ class EvolvingFeatureClustering(nn.Module):
         clustering is recorded at `last_epoch` (-1 before any scheduled one). Nothing
         changes until the clustering has succeeded.
         """
+        if epoch is not None:
+            epoch = check_count("epoch", epoch, 0)
         if not self._any_seen():
             raise ValueError("nothing to cluster: no row of the bank has been written (update)")
         new_assignments = torch.full_like(self.assignments, -1)
@@ -277,6 +280,12 @@ class EvolvingFeatureClustering(nn.Module):
         if not replicated or distributed.rank() == 0:
             points = Points(self.bank, self.seen, sharded=self.sharded)
             centroids, labels = self._kmeans(points)
+            centroids = centroids / points.scale
+            if not bool(torch.isfinite(centroids).all()):
+                raise ValueError(
+                    "the centroids overflow float32: the bank holds features too large to "
+                    "cluster (|x| near 3.4e38)"
+                )
             sizes = points.all_reduce(torch.bincount(labels, minlength=len(centroids)))
             ids = self._stable_ids(centroids, sizes)
             block = torch.full((self.bank.shape[0],), -1, dtype=torch.int32, device=ids.device)

@@ -14,25 +14,26 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
-from .checks import check_labels, check_valid
+from .checks import check_count, check_labels, check_valid
 
 __all__ = ["AgentIndexMap", "agent_indices"]
+
+_INT64_MAX = 2**63 - 1
 
 
 def _positions(batch: Tensor, scene_indices: Tensor, valid: Tensor | None) -> tuple[Tensor, Tensor]:
     """The position of each agent among the valid agents of its graph, and the mask."""
-    if not isinstance(batch, Tensor) or batch.dim() != 1:
-        raise ValueError(f"batch must be an (N,) integer tensor, got {type(batch).__name__}")
+    check_labels("batch", batch, None)
+    check_labels("scene_indices", scene_indices, None)
     n = batch.shape[0]
-    check_labels("batch", batch, n)
-    if not isinstance(scene_indices, Tensor) or scene_indices.dim() != 1:
-        got = type(scene_indices).__name__
-        raise ValueError(f"scene_indices must be a (B,) integer tensor, got {got}")
-    check_labels("scene_indices", scene_indices, scene_indices.shape[0])
     mask = check_valid("valid", valid, (n,), batch.device)
     graphs = scene_indices.shape[0]
     if n and (int(batch.min()) < 0 or int(batch.max()) >= graphs):
         raise ValueError(f"batch must lie in [0, {graphs}), the graphs given")
+    if graphs and int(scene_indices.min()) < 0:
+        raise ValueError(
+            f"scene_indices must be dataset indices >= 0, got {int(scene_indices.min())}"
+        )
     order = torch.argsort(batch, stable=True)
     running = mask.long()[order].cumsum(0)
     first = torch.zeros(graphs, dtype=torch.long, device=batch.device)
@@ -69,9 +70,14 @@ def agent_indices(
         ``(N,)`` int64; use ``num_samples = num_scenes * max_agents`` for the objective (or
         `AgentIndexMap` for a bank without padding rows).
     """
-    if int(max_agents) < 1:
-        raise ValueError(f"max_agents must be >= 1, got {max_agents}")
+    max_agents = check_count("max_agents", max_agents)
     position, mask = _positions(batch, scene_indices, valid)
+    largest = _INT64_MAX // max_agents - 1
+    if scene_indices.numel() and int(scene_indices.max()) > largest:
+        raise ValueError(
+            f"scene_indices up to {int(scene_indices.max())} times max_agents={max_agents} "
+            f"overflow int64 ids: scene indices must be <= {largest}"
+        )
     if bool(mask.any()) and int(position[mask].max()) >= max_agents:
         raise ValueError(f"a scene has more than max_agents={max_agents} valid agents")
     ids = scene_indices.to(batch.device)[batch] * max_agents + position

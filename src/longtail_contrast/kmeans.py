@@ -49,8 +49,14 @@ class Points:
         This process's rank among the ranks holding points (0 unsharded).
     offset : int
         Global position of this rank's first point.
+    scale : float
+        The power of two the points are multiplied by as they are read: 1 unless the largest
+        ``|x|`` lies outside ``[2^-32, 2^32]``, where it brings that into ``[0.5, 1)`` so that
+        float32 squared distances neither overflow nor underflow. k-means is scale-equivariant
+        and a power of two scales exactly: labels are unchanged, centroids come out in the
+        scaled units (divide by `scale`).
     norms : Tensor
-        ``(count,)`` float32 squared norms.
+        ``(count,)`` float32 squared norms (of the scaled points).
     """
 
     def __init__(self, data: Tensor, rows: Tensor | None = None, *, sharded: bool = False) -> None:
@@ -73,6 +79,10 @@ class Points:
         direct = data.dtype == torch.float32 and self._row_of is None
         self._buffer = None if direct else torch.empty(size, device=data.device)
         self._staging = None if self._row_of is None else data.new_empty(size)
+        self.scale = 1.0
+        self.scale = _scale_for(self._peak())
+        if self.scale != 1.0 and self._buffer is None:
+            self._buffer = torch.empty(size, device=data.device)  # direct reads cannot scale
         self.norms = torch.empty(self.count, device=data.device)
         for where, chunk in self.chunks():
             self.norms[where] = (chunk * chunk).sum(1)
@@ -90,24 +100,30 @@ class Points:
         buffer that the next one overwrites."""
         for start in range(0, self.count, _CHUNK_ROWS):
             where = slice(start, min(start + _CHUNK_ROWS, self.count))
-            if self._row_of is not None:
-                assert self._staging is not None and self._buffer is not None
-                picked = self._staging[: where.stop - start]
-                yield (
-                    where,
-                    self._buffer[: where.stop - start].copy_(
-                        torch.index_select(self.data, 0, self._row_of[where], out=picked)
-                    ),
-                )
-            elif self._buffer is not None:
-                yield where, self._buffer[: where.stop - start].copy_(self.data[where])
-            else:
+            if self._buffer is None:
                 yield where, self.data[where]
+                continue
+            rows = self.data[where]
+            if self._row_of is not None:
+                assert self._staging is not None
+                picked = self._staging[: where.stop - start]
+                rows = torch.index_select(self.data, 0, self._row_of[where], out=picked)
+            chunk = self._buffer[: where.stop - start].copy_(rows)
+            yield where, chunk if self.scale == 1.0 else chunk.mul_(self.scale)
+
+    def _peak(self) -> float:
+        """The largest ``|x|`` over every rank's points (0 without points)."""
+        peak = torch.zeros(1, device=self.device)
+        for _, chunk in self.chunks():
+            peak = torch.maximum(peak, chunk.abs().amax().reshape(1))
+        if self.sharded:
+            peak = distributed.gather_concat(peak).amax().reshape(1)
+        return float(peak)
 
     def gather(self) -> Tensor:
-        """``(count, D)`` float32 copy of this rank's points (for faiss)."""
+        """``(count, D)`` float32 copy of this rank's (scaled) points (for faiss)."""
         rows = self.data if self._row_of is None else self.data[self._row_of]
-        return rows.float()
+        return rows.float() if self.scale == 1.0 else rows.float().mul_(self.scale)
 
     def all_reduce(self, tensor: Tensor) -> Tensor:
         """``tensor`` summed over the ranks holding points, in place; returns it."""
@@ -120,7 +136,7 @@ class Points:
         picked = torch.zeros(positions.shape[0], self.dim, device=self.device)
         if bool(mine.any()):
             rows = local[mine] if self._row_of is None else self._row_of[local[mine]]
-            picked[mine] = self.data[rows].float()
+            picked[mine] = self.data[rows].float() * self.scale
         return self.all_reduce(picked)  # one owner per point: the sum is a copy
 
     def squared_distances(self, centres: Tensor) -> Tensor:
@@ -143,11 +159,20 @@ class Points:
         return positions[values.topk(count).indices]
 
 
+def _scale_for(peak: float) -> float:
+    """1, or the power of two that maps ``peak`` into ``[0.5, 1)`` when it lies outside
+    ``[2^-32, 2^32]`` (0 and non-finite peaks keep 1)."""
+    if peak == 0 or not math.isfinite(peak) or 2.0**-32 <= peak <= 2.0**32:
+        return 1.0
+    return 2.0 ** -math.frexp(peak)[1]
+
+
 def assign(
     points: Points, centroids: Tensor, *, accumulate: bool
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     r"""Nearest centroid of every point, $\operatorname{argmin}_j \|f_i - \mu_j\|^2$, chunk by
-    chunk.
+    chunk; ``centroids`` ``(k, D)`` and every result are in the units of the points as read
+    (``points.scale`` times the data's).
 
     Returns
     -------
@@ -192,6 +217,9 @@ def lloyd(points: Points, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
     \in C_j} f_i$ (sums in float64), an empty cluster re-seeded with the point farthest from
     its centroid.
 
+    ``initial`` and the centroids are in the units of the points as read (``points.scale``
+    times the data's).
+
     Returns
     -------
     centroids : Tensor
@@ -220,7 +248,8 @@ def seed(points: Points, num_clusters: int, generator: torch.Generator) -> Tenso
     distance most (as scikit-learn seeds). Plain k-means++ with one draw per step often splits
     a large cluster and merges two small ones when the cluster sizes are long-tailed. Draws
     are inverse-CDF searches in the global order (rank 0's points first), so they do not
-    depend on how the points are sharded.
+    depend on how the points are sharded. The centroids are points as read (``points.scale``
+    times the data).
     """
     device = generator.device
     num_candidates = 2 + int(math.log(num_clusters))
@@ -268,7 +297,8 @@ def _inverse_cdf(points: Points, cumulative: Tensor, ends: Tensor, targets: Tens
 def kmeans_plus_plus(features: Tensor, num_clusters: int, generator: torch.Generator) -> Tensor:
     """Greedy k-means++ seeding of ``(num_clusters, D)`` float32 centroids from ``features``
     ``(n, D)`` (one process; see `seed`)."""
-    return seed(Points(features), num_clusters, generator)
+    points = Points(features)
+    return seed(points, num_clusters, generator) / points.scale
 
 
 def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
@@ -294,7 +324,9 @@ def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
     labels : Tensor
         ``(n,)`` int64 index of the nearest centroid.
     """
-    return lloyd(Points(features), initial, niter)
+    points = Points(features)
+    centroids, labels = lloyd(points, initial * points.scale, niter)
+    return centroids / points.scale, labels
 
 
 def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
@@ -323,6 +355,11 @@ def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
         raise ImportError("the faiss backend needs faiss: pip install faiss-cpu") from error
     points = np.ascontiguousarray(features.detach().float().cpu().numpy())
     n, dim = points.shape
+    # faiss's float32 squared distances overflow (or vanish) for |x| beyond 2^±32: scale by
+    # a power of two, which k-means is equivariant to and float32 represents exactly
+    scale = _scale_for(max(float(points.max()), -float(points.min()))) if n else 1.0
+    if scale != 1.0:
+        points *= scale
     num_clusters = initial.shape[0]
     kmeans = faiss.Kmeans(
         dim,
@@ -333,8 +370,9 @@ def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
         max_points_per_centroid=math.ceil(n / num_clusters) + 1,
         min_points_per_centroid=1,
     )
-    kmeans.train(points, init_centroids=np.ascontiguousarray(initial.float().cpu().numpy()))
+    initial_scaled = np.ascontiguousarray(initial.float().cpu().numpy() * np.float32(scale))
+    kmeans.train(points, init_centroids=initial_scaled)
     _, labels = kmeans.index.search(points, 1)
     assert kmeans.centroids is not None  # set by train
-    centroids = torch.from_numpy(kmeans.centroids.copy()).to(features.device)
+    centroids = torch.from_numpy(kmeans.centroids / np.float32(scale)).to(features.device)
     return centroids, torch.from_numpy(labels[:, 0].astype(np.int64)).to(features.device)

@@ -16,7 +16,17 @@ from torch import Tensor
 from .attributes._kinematics import last_valid_index
 from .attributes.categories import StateCategory
 from .attributes.tails import tail_subsets
-from .checks import check_choice, check_features, check_positions, check_valid, compute_dtype
+from .checks import (
+    check_choice,
+    check_count,
+    check_features,
+    check_labels,
+    check_non_negative,
+    check_positions,
+    check_result,
+    check_valid,
+    compute_dtype,
+)
 
 __all__ = [
     "category_table",
@@ -61,7 +71,7 @@ def min_ade(
     distances, valid = _distances(pred, gt, valid, probs, k)  # (N, k, T)
     steps = valid.sum(dim=1).clamp(min=1).unsqueeze(1)
     ade = (distances * valid.unsqueeze(1)).sum(dim=2) / steps
-    return ade.amin(dim=1)
+    return check_result("min_ade", ade.amin(dim=1))
 
 
 def min_fde(
@@ -76,7 +86,8 @@ def min_fde(
     $t^*$ is the last valid step of each sample. Parameters and returns as in `min_ade`.
     """
     distances, valid = _distances(pred, gt, valid, probs, k)
-    return torch.where(valid.any(dim=1), _at_last_valid(distances, valid).amin(dim=1), 0.0)
+    fde = torch.where(valid.any(dim=1), _at_last_valid(distances, valid).amin(dim=1), 0.0)
+    return check_result("min_fde", fde)
 
 
 def miss_rate(
@@ -108,7 +119,9 @@ def miss_rate(
         its mean is the miss rate.
     """
     check_choice("criterion", criterion, CRITERIA)
+    threshold = check_non_negative("threshold", threshold, " metres")
     distances, valid = _distances(pred, gt, valid, probs, k)
+    check_result("miss_rate", distances)
     if criterion == "final":
         mode_error = _at_last_valid(distances, valid)
     else:
@@ -131,8 +144,8 @@ def _distances(
     valid = check_valid("valid", valid, (n, steps), gt.device)
     dtype = compute_dtype(pred)
     if k is not None:
-        k = int(k)
-        if not 1 <= k <= modes:
+        k = check_count("k", k)
+        if k > modes:
             raise ValueError(f"k must lie in [1, {modes}], got {k}")
     if k is not None and k < modes:
         if probs is None:
@@ -147,7 +160,9 @@ def _distances(
 
 
 def _at_last_valid(distances: Tensor, valid: Tensor) -> Tensor:
-    """``(N, k)`` distances of each mode at the sample's last valid step."""
+    """``(N, k)`` distances of each mode at the sample's last valid step (0 for ``T = 0``)."""
+    if distances.shape[2] == 0:
+        return distances.new_zeros(distances.shape[:2])
     last = last_valid_index(valid).view(-1, 1, 1).expand(-1, distances.shape[1], 1)
     return distances.gather(2, last).squeeze(2)
 
@@ -201,6 +216,13 @@ def category_table(
         ``table[category name][metric]`` plus ``"count"``; categories without samples
         are left out.
     """
+    check_labels("categories", categories, None)
+    known = [int(category) for category in StateCategory]
+    if categories.numel() and (int(categories.min()) < 0 or int(categories.max()) > max(known)):
+        raise ValueError(
+            f"categories must be StateCategory values in [0, {max(known)}], got values in "
+            f"[{int(categories.min())}, {int(categories.max())}]"
+        )
     valid = check_valid("valid", valid, tuple(categories.shape), categories.device)
     table = {}
     for category in StateCategory:

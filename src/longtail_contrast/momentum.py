@@ -88,7 +88,8 @@ class MomentumEncoder(nn.Module):
         The online (query) encoder $\theta_q$. Pass the bare module, not a
         ``DistributedDataParallel`` wrapper.
     schedule : CosineMomentumSchedule
-        Gives the momentum for a training progress.
+        Gives the momentum for a training progress (any callable from a progress to a
+        momentum in ``[0, 1]``).
 
     Examples
     --------
@@ -105,6 +106,11 @@ class MomentumEncoder(nn.Module):
         super().__init__()
         if not isinstance(module, nn.Module):
             raise TypeError(f"module must be an nn.Module, got {type(module).__name__}")
+        if not callable(schedule):
+            raise TypeError(
+                "schedule must be a CosineMomentumSchedule (a callable from progress to "
+                f"momentum), got {type(schedule).__name__}"
+            )
         self.schedule = schedule
         self.__dict__["online"] = module  # referenced, not a submodule
         self.target = copy.deepcopy(module)
@@ -113,7 +119,9 @@ class MomentumEncoder(nn.Module):
     @torch.no_grad()
     def update(self, progress: float) -> float:
         """Take one EMA step at training ``progress``; return the momentum used."""
-        momentum = self.schedule(progress)
+        momentum = float(self.schedule(progress))
+        if not 0.0 <= momentum <= 1.0:
+            raise ValueError(f"the schedule gave a momentum of {momentum}, outside [0, 1]")
         online, target = self.online, self.target
         online_params: list[Tensor] = list(online.parameters())
         target_params: list[Tensor] = list(target.parameters())
@@ -125,11 +133,14 @@ class MomentumEncoder(nn.Module):
         # every pair checked before the copy moves, so that a failed update changes nothing
         pairs = zip(online_params + online_buffers, target_params + target_buffers, strict=True)
         for online_tensor, target_tensor in pairs:
-            if online_tensor.is_meta or online_tensor.shape != target_tensor.shape:
+            if online_tensor.shape != target_tensor.shape or (
+                online_tensor.device != target_tensor.device
+            ):
                 raise RuntimeError(
                     "the online module changed since MomentumEncoder was built: a tensor of "
-                    f"shape {tuple(target_tensor.shape)} is now {tuple(online_tensor.shape)}"
-                    + (" on the meta device" if online_tensor.is_meta else "")
+                    f"shape {tuple(target_tensor.shape)} on {target_tensor.device} is now "
+                    f"{tuple(online_tensor.shape)} on {online_tensor.device} (move the model "
+                    "that owns both)"
                 )
         if target_params:
             torch._foreach_mul_(target_params, momentum)

@@ -20,6 +20,7 @@ objective.on_epoch_end(epoch + 1)                      # EFC's schedule
 
 from __future__ import annotations
 
+import numbers
 from typing import Any
 
 import torch
@@ -28,7 +29,9 @@ from torch.nn import functional as F
 
 from .checks import (
     SCALAR_REDUCTIONS,
+    argument_names,
     check_choice,
+    check_count,
     check_features,
     check_labels,
     check_valid,
@@ -162,26 +165,23 @@ class LongTailObjective(nn.Module):
         reduction: str = "mean",
     ) -> None:
         super().__init__()
-        if len(lambdas) != 3 or any(not float(w) >= 0 for w in lambdas):
-            raise ValueError(f"lambdas must be three weights >= 0, got {lambdas}")
-        if projection_dim is not None and (
-            isinstance(projection_dim, bool)
-            or not isinstance(projection_dim, int)
-            or projection_dim < 1
-        ):
-            raise ValueError(
-                f"projection_dim must be an integer >= 1 or None, got {projection_dim!r}"
-            )
-        if isinstance(attribute_heads, AttributeHeads) and attribute_heads.dim != int(dim):
+        if not _weights(lambdas, 3) or any(not float(w) >= 0 for w in lambdas):
+            raise ValueError(f"lambdas must be three weights >= 0, got {lambdas!r}")
+        if projection_dim is not None:
+            projection_dim = check_count("projection_dim", projection_dim)
+        self.dim = check_count("dim", dim)
+        if isinstance(attribute_heads, AttributeHeads) and attribute_heads.dim != self.dim:
             raise ValueError(f"attribute_heads must have dim {dim}, got {attribute_heads.dim}")
-        self.dim = int(dim)
         self.lambdas = tuple(float(w) for w in lambdas)
         self.reduction = check_choice("reduction", reduction, SCALAR_REDUCTIONS)
         self.efc_normalize = bool(efc_normalize)
         self.fdcl_during_warmup = bool(fdcl_during_warmup)
         self.fdcl_view = check_choice("fdcl_view", fdcl_view, FDCL_VIEWS)
+        if not _weights(momentum, 2):
+            raise ValueError(f"momentum must be two numbers (base, final), got {momentum!r}")
         base, final = momentum
-        schedule = CosineMomentumSchedule(base=base, final=final, total=epochs)
+        with argument_names({"base": "momentum[0]", "final": "momentum[1]", "total": "epochs"}):
+            schedule = CosineMomentumSchedule(base=base, final=final, total=epochs)
         self.key_encoder = MomentumEncoder(encoder, schedule)
         self.projection: nn.Module | None = None
         self.key_projection: MomentumEncoder | None = None
@@ -194,17 +194,19 @@ class LongTailObjective(nn.Module):
             self.dim, queue_size=queue_size, num_negatives=num_negatives, reduction=self.reduction
         )
         self.fdcl = FDCLLoss(reduction=self.reduction)
-        self.efc = EvolvingFeatureClustering(
-            num_samples,
-            self.dim,
-            num_clusters=num_clusters,
-            warmup_epochs=warmup_epochs,
-            recluster_every=recluster_every,
-            backend=efc_backend,
-            seed=efc_seed,
-            bank_dtype=efc_bank_dtype,
-            sharded=efc_sharded,
-        )
+        efc_names = {"backend": "efc_backend", "seed": "efc_seed", "bank_dtype": "efc_bank_dtype"}
+        with argument_names(efc_names):
+            self.efc = EvolvingFeatureClustering(
+                num_samples,
+                self.dim,
+                num_clusters=num_clusters,
+                warmup_epochs=warmup_epochs,
+                recluster_every=recluster_every,
+                backend=efc_backend,
+                seed=efc_seed,
+                bank_dtype=efc_bank_dtype,
+                sharded=efc_sharded,
+            )
         if isinstance(attribute_heads, AttributeHeads):
             self.attribute_head: AttributeHeads | None = attribute_heads
         else:
@@ -345,22 +347,30 @@ class LongTailObjective(nn.Module):
                 "the CSV file number, so use max(seq_id) + 1 scenes)"
             )
         for name, value in (("key", key), ("view", view)):
-            if value is not None and (
-                not isinstance(value, Tensor) or value.shape != embedding.shape
-            ):
-                shape = tuple(value.shape) if isinstance(value, Tensor) else type(value).__name__
+            if value is None:
+                continue
+            check_features(name, value, f"({n}, {self.dim}) like embedding", 2)
+            if value.shape != embedding.shape or value.device != embedding.device:
                 raise ValueError(
-                    f"{name} must match embedding {tuple(embedding.shape)}, got {shape}"
+                    f"{name} must match embedding {tuple(embedding.shape)} on "
+                    f"{embedding.device}, got {tuple(value.shape)} on {value.device}"
                 )
         if attributes is not None and self.attribute_head is None:
             raise ValueError("attributes given, but the objective has no attribute heads")
         if view is not None and self.fdcl_view == "key":
             raise ValueError("fdcl_view='key' takes FDCL's second view from key: pass no view")
-        if attribute_values is not None:
-            if attributes is None:
-                raise ValueError("attribute_values given without the attributes they predict")
-            if not isinstance(attribute_values, Tensor) or attribute_values.shape != (n, 3):
-                raise ValueError(f"attribute_values must be ({n}, 3), from fuse")
+        if attribute_values is not None and attributes is None:
+            raise ValueError("attribute_values given without the attributes they predict")
+        for name, value in (("attributes", attributes), ("attribute_values", attribute_values)):
+            if value is None:
+                continue
+            check_features(name, value, f"({n}, 3)", 2)
+            if value.shape != (n, 3) or value.device != embedding.device:
+                raise ValueError(
+                    f"{name} must be ({n}, 3) on {embedding.device}, got "
+                    f"{tuple(value.shape)} on {value.device}"
+                    + (" (from fuse)" if name == "attribute_values" else "")
+                )
         return mask
 
     def step(self, progress: float) -> float:
@@ -375,3 +385,14 @@ class LongTailObjective(nn.Module):
         """After epoch ``epoch`` (1-based count of finished epochs): EFC's schedule; returns
         whether it re-clustered."""
         return self.efc.step(epoch)
+
+
+def _weights(values: Any, count: int) -> bool:
+    """Whether ``values`` is a sequence of ``count`` real numbers (not strings or bools)."""
+    try:
+        items = list(values)
+    except TypeError:
+        return False
+    return len(items) == count and all(
+        isinstance(item, numbers.Real) and not isinstance(item, bool) for item in items
+    )

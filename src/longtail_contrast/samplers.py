@@ -75,18 +75,21 @@ class PseudoLabelBalancedSampler(Sampler[int]):
         self.num_draws = (
             self.num_samples if num_draws is None else check_count("num_draws", num_draws)
         )
-        self.seed = int(seed)
-        self.world_size = distributed.world_size() if world_size is None else int(world_size)
-        self.rank = distributed.rank() if rank is None else int(rank)
-        if self.world_size < 1:
-            raise ValueError(f"world_size must be >= 1, got {self.world_size}")
-        if not 0 <= self.rank < self.world_size:
+        self.seed = check_count("seed", seed, 0)
+        self.world_size = (
+            distributed.world_size()
+            if world_size is None
+            else check_count("world_size", world_size)
+        )
+        self.rank = distributed.rank() if rank is None else check_count("rank", rank, 0)
+        if not self.rank < self.world_size:
             raise ValueError(f"rank must lie in [0, {self.world_size}), got {self.rank}")
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
-        """Use the draws of ``epoch`` (as `torch.utils.data.DistributedSampler` does)."""
-        self.epoch = int(epoch)
+        """Use the draws of ``epoch`` (an integer >= 0, as `torch.utils.data.DistributedSampler`
+        does)."""
+        self.epoch = check_count("epoch", epoch, 0)
 
     def weights(self) -> Tensor:
         """``(num_samples,)`` float64 draw weights from the current labels (not normalised)."""
@@ -102,6 +105,11 @@ class PseudoLabelBalancedSampler(Sampler[int]):
                 f"labels_fn must return ({self.num_samples},), got {tuple(labels.shape)}"
             )
         labels = labels.cpu()
+        if labels.numel() and int(labels.min()) < -1:
+            raise ValueError(
+                f"labels_fn returned a label of {int(labels.min())}: pseudo-labels are >= 0, "
+                "or -1 for none"
+            )
         if bool((labels < 0).all()):
             return torch.ones(self.num_samples, dtype=torch.float64)
         _, group_of_sample, sizes = torch.unique(

@@ -66,7 +66,8 @@ def test_empty_and_bad_input() -> None:
     positions, valid, batch = scenes()
     for kwargs, message in (
         ({"history_steps": 12}, "history_steps must lie in"),
-        ({"history_steps": 0}, "history_steps must lie in"),
+        ({"history_steps": 0}, "history_steps must be an integer >= 1"),
+        ({"history_steps": 2.5}, "history_steps must be an integer >= 1"),
         ({"history_steps": 5, "baseline_fde": torch.zeros(3)}, "baseline_fde must be"),
     ):
         with pytest.raises(ValueError, match=message):

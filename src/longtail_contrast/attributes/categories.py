@@ -14,12 +14,12 @@ pedestrians (ETH/UCY) use smaller ones.
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import Tensor
 
-from ..checks import check_dt, check_positions, check_valid, compute_dtype
+from ..checks import check_dt, check_non_negative, check_positions, check_valid, compute_dtype
 from ._kinematics import motion, wrap_angle
 
 __all__ = ["CategoryThresholds", "StateCategory", "state_category"]
@@ -64,6 +64,14 @@ class CategoryThresholds:
     lane_change_max_heading: float = 0.35
     turn_heading_change: float = 0.785
     min_speed: float = 0.5
+
+    def __post_init__(self) -> None:
+        units = {"lane_change_max_heading": " rad", "turn_heading_change": " rad"}
+        for field in fields(self):
+            value = check_non_negative(
+                field.name, getattr(self, field.name), units.get(field.name, "")
+            )
+            object.__setattr__(self, field.name, value)
 
 
 def state_category(

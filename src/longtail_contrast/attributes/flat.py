@@ -6,7 +6,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from ..checks import check_dt, check_labels, check_positions, check_valid
+from ..checks import (
+    check_count,
+    check_dt,
+    check_features,
+    check_labels,
+    check_positions,
+    check_valid,
+)
 from .measures import collision_risk, prediction_error, state_complexity
 
 __all__ = ["constant_velocity", "flat_attributes"]
@@ -20,17 +27,19 @@ def constant_velocity(
     The velocity is the last observed displacement per step (zero when the last two
     observed points are not both valid), so the prediction is one mode that keeps it.
     """
-    if history.dim() != 3 or history.shape[-1] != 2 or history.shape[1] < 1:
+    check_positions("history", history, "(N, T_obs, 2)", 3)
+    if history.shape[1] < 1:
         raise ValueError(f"history must be (N, T_obs >= 1, 2), got {tuple(history.shape)}")
-    if int(future_steps) < 1:
-        raise ValueError(f"future_steps must be >= 1, got {future_steps}")
+    future_steps = check_count("future_steps", future_steps)
+    if history_valid is not None:
+        check_valid("history_valid", history_valid, tuple(history.shape[:2]), history.device)
     if history.shape[1] == 1:
         step = torch.zeros_like(history[:, 0])
     else:
         step = history[:, -1] - history[:, -2]
         if history_valid is not None:
             step = step * (history_valid[:, -1] & history_valid[:, -2]).unsqueeze(-1)
-    ahead = torch.arange(1, int(future_steps) + 1, dtype=history.dtype, device=history.device)
+    ahead = torch.arange(1, future_steps + 1, dtype=history.dtype, device=history.device)
     return (history[:, -1:] + ahead.view(1, -1, 1) * step.unsqueeze(1)).unsqueeze(1)
 
 
@@ -80,17 +89,18 @@ def flat_attributes(
     check_labels("batch", batch, n)
     if n and int(batch.min()) < 0:
         raise ValueError("batch must hold scene indices >= 0")
-    history_steps = int(history_steps)
-    if not 1 <= history_steps < steps:
+    history_steps = check_count("history_steps", history_steps)
+    if not history_steps < steps:
         raise ValueError(f"history_steps must lie in [1, {steps}), got {history_steps}")
     dt = check_dt(dt)
     history, future = positions[:, :history_steps], positions[:, history_steps:]
     if baseline_fde is None:
         baseline = constant_velocity(history, steps - history_steps, valid[:, :history_steps])
         error = prediction_error(baseline, future, valid[:, history_steps:])
-    elif not isinstance(baseline_fde, Tensor) or baseline_fde.shape != (n,):
-        raise ValueError(f"baseline_fde must be an ({n},) tensor")
     else:
+        check_features("baseline_fde", baseline_fde, f"({n},)", 1)
+        if baseline_fde.shape != (n,):
+            raise ValueError(f"baseline_fde must be ({n},), got {tuple(baseline_fde.shape)}")
         error = baseline_fde
     others, others_valid = _scene_mates(positions, valid, batch)
     risk = collision_risk(positions, others, dt, valid, others_valid=others_valid)

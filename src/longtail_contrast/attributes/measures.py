@@ -13,7 +13,14 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from ..checks import check_dt, check_positions, check_valid, compute_dtype
+from ..checks import (
+    check_dt,
+    check_positions,
+    check_positive,
+    check_result,
+    check_valid,
+    compute_dtype,
+)
 from ._kinematics import last_valid_index, motion
 
 __all__ = [
@@ -68,7 +75,7 @@ def prediction_error(pred: Tensor, gt: Tensor, valid: Tensor | None = None) -> T
     final_truth = gt[rows, last].to(dtype)  # (N, 2)
     final_pred = pred[rows, :, last].to(dtype)  # (N, K, 2)
     error = torch.linalg.vector_norm(final_pred - final_truth.unsqueeze(1), dim=-1).amin(dim=1)
-    return torch.where(valid.any(dim=1), error, 0.0)
+    return check_result("prediction_error", torch.where(valid.any(dim=1), error, 0.0))
 
 
 def finite_difference_velocity(
@@ -154,9 +161,7 @@ def collision_risk(
             f"got {tuple(others_pos.shape)}"
         )
     dt = check_dt(dt)
-    contact_distance = float(contact_distance)
-    if not contact_distance > 0:
-        raise ValueError(f"contact_distance must be > 0 metres, got {contact_distance}")
+    contact_distance = check_positive("contact_distance", contact_distance)
     num_others = others_pos.shape[1]
     device = target_pos.device
     target_valid = check_valid("target_valid", target_valid, (n, steps), device)
@@ -207,7 +212,7 @@ def collision_risk(
         inverse_ttc.neg_().clamp_(min=0).div_(squared_distance)  # [-Δc·Δv]+ / max(|Δc|, d)^2
         inverse_ttc.masked_fill_(~usable, 0.0)
         risk[rows] = inverse_ttc.flatten(1).amax(dim=1) * scale
-    return risk
+    return check_result("collision_risk", risk)
 
 
 def _step_difference(x: Tensor) -> Tensor:
@@ -308,6 +313,8 @@ def state_components(
         yaw_rate_valid = yaw_ok.any(dim=1)
     else:
         max_yaw_rate, yaw_rate_valid = zeros, torch.zeros(n, dtype=torch.bool, device=pos.device)
+    check_result("state_components", max_jerk)
+    check_result("state_components", max_yaw_rate)
     return StateComponents(max_jerk, max_yaw_rate, jerk_valid, yaw_rate_valid)
 
 
@@ -346,7 +353,9 @@ def state_complexity(
         if not math.isfinite(float(weight)):
             raise ValueError(f"{name} must be a finite number, got {weight}")
     components = state_components(pos, dt, valid, smoothing=smoothing, min_speed=min_speed)
-    return alpha * components.max_jerk + beta * components.max_yaw_rate
+    return check_result(
+        "state_complexity", alpha * components.max_jerk + beta * components.max_yaw_rate
+    )
 
 
 def _savitzky_golay(pos: Tensor, valid: Tensor, window: int) -> tuple[Tensor, Tensor]:

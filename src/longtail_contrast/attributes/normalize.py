@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from ..checks import check_choice, check_features, check_valid
+from ..checks import check_choice, check_count, check_features, check_valid
 
 __all__ = ["AttributeNormalizer"]
 
@@ -44,9 +44,7 @@ class AttributeNormalizer(nn.Module):
 
     def __init__(self, num_attributes: int = 3, *, method: str = "log1p_standard") -> None:
         super().__init__()
-        if int(num_attributes) < 1:
-            raise ValueError(f"num_attributes must be >= 1, got {num_attributes}")
-        self.num_attributes = int(num_attributes)
+        self.num_attributes = check_count("num_attributes", num_attributes)
         self.method = check_choice("method", method, METHODS)
         self.register_buffer("mean", torch.zeros(self.num_attributes, dtype=torch.float64))
         self.register_buffer("std", torch.ones(self.num_attributes, dtype=torch.float64))
@@ -56,19 +54,25 @@ class AttributeNormalizer(nn.Module):
         self.register_buffer("fitted", torch.tensor(False))
 
     def fit(self, values: Tensor, valid: Tensor | None = None) -> AttributeNormalizer:
-        """Fit on ``values`` ``(N, A)``; ``valid`` is ``(N,)`` or ``(N, A)`` bool. Returns self."""
+        """Fit on ``values`` ``(N, A)``; ``valid`` is ``(N,)`` or ``(N, A)`` bool. Returns self.
+
+        Raises before any statistic changes when an attribute has no valid value.
+        """
         self._check(values, "values")
         valid = self._valid(values, valid)
+        empty = [a for a in range(self.num_attributes) if not bool(valid[:, a].any())]
+        if empty:
+            raise ValueError(f"attributes {empty} have no valid value to fit")
         x = values.detach().to(torch.float64)
         levels = torch.linspace(0, 1, _QUANTILE_LEVELS, dtype=torch.float64, device=x.device)
-        for a in range(self.num_attributes):
-            column = x[valid[:, a], a]
-            if column.numel() == 0:
-                raise ValueError(f"attribute {a} has no valid value to fit")
-            logged = torch.log1p(column.clamp(min=0))
-            self.mean[a] = logged.mean()
-            self.std[a] = logged.std(unbiased=False).clamp(min=1e-6)
-            self.quantiles[:, a] = torch.quantile(column, levels)
+        columns = [x[valid[:, a], a] for a in range(self.num_attributes)]
+        logged = [torch.log1p(column.clamp(min=0)) for column in columns]
+        mean = torch.stack([column.mean() for column in logged])
+        std = torch.stack([column.std(unbiased=False) for column in logged]).clamp(min=1e-6)
+        quantiles = torch.stack([torch.quantile(column, levels) for column in columns], dim=1)
+        self.mean.copy_(mean)
+        self.std.copy_(std)
+        self.quantiles.copy_(quantiles)
         self.fitted.fill_(True)
         return self
 
@@ -88,7 +92,12 @@ class AttributeNormalizer(nn.Module):
         return z.to(values.dtype if values.dtype == torch.float64 else torch.float32)
 
     def inverse_transform(self, normalized: Tensor) -> Tensor:
-        """Back to the attribute scale (``"quantile"``: within the fitted range)."""
+        """Back to the attribute scale (``"quantile"``: within the fitted range).
+
+        Raises a ValueError, rather than returning inf, for a normalised value whose
+        attribute exceeds the output dtype's range (``"log1p_standard"`` inverts through
+        an exponential, so a z of a few hundred already does).
+        """
         self._check(normalized, "normalized")
         self._require_fit()
         z = normalized.to(torch.float64)
@@ -100,7 +109,13 @@ class AttributeNormalizer(nn.Module):
                 [_interpolate(z[:, a], levels, self.quantiles[:, a]) for a in range(z.shape[1])],
                 dim=1,
             )
-        return x.to(normalized.dtype if normalized.dtype == torch.float64 else torch.float32)
+        x = x.to(normalized.dtype if normalized.dtype == torch.float64 else torch.float32)
+        if not bool(torch.isfinite(x).all()):
+            raise ValueError(
+                f"normalized values up to {float(normalized.abs().max()):.4g} invert to attributes "
+                f"beyond the {x.dtype} range"
+            )
+        return x
 
     def _check(self, values: Tensor, name: str) -> None:
         check_features(name, values, f"(N, {self.num_attributes})", 2)

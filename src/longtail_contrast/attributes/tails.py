@@ -66,8 +66,9 @@ def tail_subsets(
         ``(N,)`` bool masks, nested (Top 1% ⊆ Top 2% ⊆ …); ``"Rest"`` is the valid
         samples outside the largest Top subset, ``"All"`` every valid sample.
     """
-    if not percents:
-        raise ValueError("percents must name at least one tail size")
+    check_features("values", values, "(N,)", 1)
+    if isinstance(percents, str) or not isinstance(percents, Sequence) or not percents:
+        raise ValueError(f"percents must be a sequence of tail sizes in percent, got {percents!r}")
     valid = check_valid("valid", valid, tuple(values.shape), values.device)
     subsets = {f"Top {_format_percent(p)}%": tail_mask(values, p, valid) for p in percents}
     largest = subsets[f"Top {_format_percent(max(percents))}%"]

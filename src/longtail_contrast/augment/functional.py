@@ -26,7 +26,7 @@ import numbers
 import torch
 from torch import Tensor
 
-from ..checks import check_choice, check_positions, check_valid, compute_dtype
+from ..checks import check_choice, check_positions, check_result, check_valid, compute_dtype
 
 __all__ = ["random_mask", "shift", "simplify", "subset"]
 
@@ -277,7 +277,8 @@ def _shift(
     dtype = compute_dtype(traj)
     unit = torch.rand(n, 2, generator=generator, device=traj.device, dtype=dtype) * 2 - 1
     offset = (unit * magnitude.to(dtype).unsqueeze(1)).to(traj.dtype)  # (N, 2), |.| <= bound
-    return _zero_invalid(traj + offset.unsqueeze(1), valid), valid.clone()
+    shifted = check_result("shift", _zero_invalid(traj + offset.unsqueeze(1), valid))
+    return shifted, valid.clone()
 
 
 def _random_mask(

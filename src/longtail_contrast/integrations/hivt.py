@@ -10,6 +10,7 @@ import torch
 from torch import Tensor, nn
 
 from ..augment import AugmentedView
+from ..checks import check_count
 from ..heads import AttributeOutput
 from ..objective import LongTailObjective
 
@@ -44,7 +45,7 @@ def hivt_view(data: Any, view: AugmentedView, *, historical_steps: int = 20) -> 
     TemporalData
         The copy, for ``local_encoder(data=view)`` and the momentum copy's ``key``.
     """
-    h = int(historical_steps)
+    h = check_count("historical_steps", historical_steps)
     n = data["positions"].shape[0]
     if view.traj.shape != (n, h, 2) or view.valid.shape != (n, h):
         raise ValueError(

@@ -7,6 +7,7 @@ from typing import Any
 import torch
 
 from ..augment import AugmentedView
+from ..checks import check_count
 
 __all__ = ["qcnet_view"]
 
@@ -44,7 +45,7 @@ def qcnet_view(
     HeteroData
         The copy, for ``encoder(view)`` and the momentum copy's ``key``.
     """
-    h = int(historical_steps)
+    h = check_count("historical_steps", historical_steps)
     agent = data["agent"]
     n = agent["position"].shape[0]
     if view.traj.shape != (n, h, 2) or view.valid.shape != (n, h):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
@@ -21,6 +20,7 @@ from ..checks import (
     reduce_loss,
 )
 from ._mining import Workspace, hardest_similarities, selected_similarity
+from ._unit import unit_vectors
 
 __all__ = ["AMCLLoss", "NegativeQueue"]
 
@@ -249,8 +249,8 @@ class AMCLLoss(nn.Module):
 
         with torch.autocast(device_type=query.device.type, enabled=False):
             dtype = compute_dtype(query)
-            q = F.normalize(query.to(dtype), dim=1)
-            k = F.normalize(key.to(dtype), dim=1)
+            q = unit_vectors(query.to(dtype), dim=1)
+            k = unit_vectors(key.to(dtype), dim=1)
             if valid is not None:
                 q, k = q[keep], k[keep]
             valid_indices = indices[keep] if indices is not None else None

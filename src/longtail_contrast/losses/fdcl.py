@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ..checks import (
@@ -19,6 +18,7 @@ from ..checks import (
     connected_zero,
     reduce_loss,
 )
+from ._unit import unit_vectors
 
 __all__ = ["FDCLLoss"]
 
@@ -147,7 +147,7 @@ class FDCLLoss(nn.Module):
         keep = check_valid("valid", valid, (n,), features.device)
 
         with torch.autocast(device_type=features.device.type, enabled=False):
-            views = F.normalize(features.to(compute_dtype(features)), dim=2)
+            views = unit_vectors(features.to(compute_dtype(features)), dim=2)
             if valid is not None:
                 views, labels = views[keep], labels[keep]
             count = views.shape[0]

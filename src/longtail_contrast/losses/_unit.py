@@ -1,0 +1,40 @@
+"""Unit vectors over the whole floating range, for the cosine similarities of the losses."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+from torch.nn import functional as F
+
+# Rows whose largest |entry| lies in [2^-40, 2^40] are normalised as they are, bit for bit
+# like F.normalize; outside it (where the squared norm of a float32 row under- or overflows,
+# or falls below F.normalize's eps of 1e-12) they are first scaled by a power of two.
+_SAFE_EXPONENT = 40
+
+
+def unit_vectors(x: Tensor, dim: int) -> Tensor:
+    r"""$x / \lVert x \rVert_2$ along ``dim``, for any finite ``x`` but 0 (which stays 0).
+
+    ``F.normalize`` alone maps rows with $\lVert x \rVert < 10^{-12}$ to shorter vectors and
+    overflows for float32 rows near $10^{19}$, so a loss on such embeddings silently changes
+    (AMCL falls to $\log 2$). Rows outside $[2^{-40}, 2^{40}]$ are scaled by a power of two
+    first, which is exact and which the direction does not depend on; the scale is detached,
+    and the gradient is the same because normalisation is scale-invariant.
+
+    Parameters
+    ----------
+    x : Tensor
+        Any shape, floating.
+    dim : int
+        The dimension normalised.
+
+    Returns
+    -------
+    Tensor
+        Like ``x``.
+    """
+    peak = x.detach().abs().amax(dim=dim, keepdim=True)
+    exponent = torch.floor(torch.log2(peak))
+    safe = (peak == 0) | (exponent.abs() <= _SAFE_EXPONENT)
+    scale = torch.where(safe, 1.0, torch.exp2(-exponent)).to(x.dtype)
+    return F.normalize(x * scale, dim=dim)
