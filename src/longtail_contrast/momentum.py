@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 from typing import Any
 
 import torch
@@ -57,6 +58,8 @@ class CosineMomentumSchedule:
 
     def __call__(self, progress: float) -> float:
         """Momentum at ``progress`` (fractional epochs allowed), clamped to ``[0, total]``."""
+        if not isinstance(progress, numbers.Real) or isinstance(progress, bool):
+            raise TypeError(f"progress must be a real number, got {progress!r}")
         progress = float(progress)
         if math.isnan(progress):
             raise ValueError("progress must be a number, got nan")

@@ -8,7 +8,6 @@ from torch import Tensor, nn
 from .. import distributed
 from ..checks import (
     REDUCTIONS,
-    all_finite,
     check_choice,
     check_count,
     check_features,
@@ -71,9 +70,9 @@ class NegativeQueue(nn.Module):
     @torch.no_grad()
     def enqueue(self, keys: Tensor, indices: Tensor | None = None) -> None:
         """Append ``keys`` ``(B, D)`` and their ``indices`` ``(B,)`` (``None``: unknown, ``-1``)."""
-        if not isinstance(keys, Tensor) or keys.dim() != 2 or keys.shape[1] != self.dim:
-            shape = tuple(keys.shape) if isinstance(keys, Tensor) else type(keys).__name__
-            raise ValueError(f"keys must be (B, {self.dim}), got {shape}")
+        check_features("keys", keys, f"(B, {self.dim})", 2)
+        if keys.shape[1] != self.dim:
+            raise ValueError(f"keys must be (B, {self.dim}), got {tuple(keys.shape)}")
         batch = keys.shape[0]
         if indices is None:
             indices = torch.full((batch,), -1, dtype=torch.long, device=self.indices.device)
@@ -81,8 +80,6 @@ class NegativeQueue(nn.Module):
             check_labels("indices", indices, batch)
             if batch and int(indices.min()) < -1:
                 raise ValueError("indices must be dataset indices >= 0, or -1 for unknown")
-        if batch and not all_finite(keys):
-            raise ValueError("keys contains NaN or inf")
         if batch == 0:
             return
         skipped = max(batch - self.size, 0)
