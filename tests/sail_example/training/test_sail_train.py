@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from dataclasses import asdict
 from pathlib import Path
 
@@ -209,3 +214,54 @@ def test_fdcl_on_the_key_makes_no_second_online_pass(tmp_path: Path) -> None:
     options.amcl = False
     with pytest.raises(ValueError, match="needs both on"):
         Trainer(options, data)
+
+
+def _cli(root: Path, out: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "examples.sail.train", "--source", "eth_ucy", "--root",
+            str(root), "--scene", "eth", "--epochs", "3", "--warmup-epochs", "1",
+            "--recluster-every", "1", "--batch-size", "16", "--modes", "3", "--dim", "16",
+            "--mode-refit-epochs", "2", "--out", str(out), *extra]  # fmt: skip
+
+
+def test_a_run_killed_mid_epoch_resumes_to_the_same_weights_as_one_run_straight_through(
+    tmp_path: Path,
+) -> None:
+    """SIGKILL as soon as the first checkpoint exists (the run is then in epoch 2, or writing
+    its checkpoint), plus the torn temporary file a kill during the write leaves: resuming
+    gives the same model, optimiser and objective state, bit for bit, as training once."""
+    tiny_split(tmp_path / "eth" / "train")
+    # the repository root, where ``python -m examples.sail.train`` finds the examples
+    run = {
+        "cwd": Path(__file__).resolve().parents[3],
+        "env": {**os.environ, "OMP_NUM_THREADS": "1"},
+    }
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    subprocess.run(_cli(tmp_path, straight), **run, check=True, capture_output=True)
+
+    process = subprocess.Popen(_cli(tmp_path, killed), **run, stdout=subprocess.DEVNULL,
+                               stderr=subprocess.DEVNULL)  # fmt: skip
+    deadline = time.monotonic() + 120
+    while not (killed / "checkpoint.pt").exists() and process.poll() is None:
+        assert time.monotonic() < deadline, "no checkpoint after 120 s"
+        time.sleep(0.01)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert process.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    stopped_at = load_checkpoint(killed / "checkpoint.pt")["epoch"]
+    assert 1 <= stopped_at < 3
+    (killed / ".checkpoint.pt.tmp").write_bytes(b"PK\x03\x04 torn by a kill")
+    subprocess.run([*_cli(tmp_path, killed), "--resume"], **run, check=True, capture_output=True)
+
+    expected, resumed = (
+        load_checkpoint(straight / "checkpoint.pt"),
+        load_checkpoint(killed / "checkpoint.pt"),
+    )
+    assert resumed["epoch"] == expected["epoch"] == 3
+    for part in ("model", "objective", "augmenter"):
+        for name, value in expected[part].items():
+            assert torch.equal(resumed[part][name], value), f"{part}.{name}"
+    optimiser = expected["optimizer"]["state"]
+    assert resumed["optimizer"]["state"].keys() == optimiser.keys()
+    for parameter, moments in optimiser.items():
+        for name, value in moments.items():
+            assert torch.equal(resumed["optimizer"]["state"][parameter][name], value), name
