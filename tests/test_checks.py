@@ -6,15 +6,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
 from longtail_contrast import (
     AMCLLoss,
     AttributeGuidedAugmenter,
     AttributeHeads,
     EvolvingFeatureClustering,
+    LongTailObjective,
     NegativeQueue,
     PseudoLabelBalancedSampler,
+    agent_indices,
 )
+from longtail_contrast.attributes import AttributeNormalizer, constant_velocity, flat_attributes
 from longtail_contrast.checks import check_count, check_fraction, connected_zero
 
 SIZED = {
@@ -26,6 +30,23 @@ SIZED = {
     "EFC clusters": lambda value: EvolvingFeatureClustering(10, 4, num_clusters=value),
     "augmenter": lambda value: AttributeGuidedAugmenter(hidden=value),
     "sampler": lambda value: PseudoLabelBalancedSampler(lambda: torch.zeros(3), value),
+    "sampler world_size": lambda value: PseudoLabelBalancedSampler(
+        lambda: torch.zeros(3), 3, rank=0, world_size=value
+    ),
+    "AttributeNormalizer": lambda value: AttributeNormalizer(value),
+    "objective dim": lambda value: LongTailObjective(nn.Linear(2, 4), value, 8),
+    "objective projection_dim": lambda value: LongTailObjective(
+        nn.Linear(2, 4), 4, 8, projection_dim=value
+    ),
+    "agent_indices": lambda value: agent_indices(torch.tensor([0]), torch.tensor([0]), value),
+    "constant_velocity": lambda value: constant_velocity(torch.zeros(1, 2, 2), value),
+    "flat_attributes": lambda value: flat_attributes(
+        torch.zeros(2, 9, 2),
+        torch.ones(2, 9, dtype=torch.bool),
+        torch.tensor([0, 0]),
+        history_steps=value,
+        dt=0.5,
+    ),
 }
 
 
