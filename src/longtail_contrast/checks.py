@@ -18,9 +18,21 @@ REDUCTIONS = ("mean", "sum", "none")
 SCALAR_REDUCTIONS = ("mean", "sum")  # where a per-item result has no meaning
 
 
+def check_real(name: str, value: float) -> float:
+    """Return ``value`` as a float, raising a TypeError unless it is a real number (Python,
+    NumPy or a one-element real tensor; not a bool or a string). NaN passes: ranges are the
+    caller's."""
+    one_real = isinstance(value, Tensor) and value.numel() == 1 and not value.is_complex()
+    if one_real and value.dtype != torch.bool:
+        return float(value.item())
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r:.80}")
+    return float(value)
+
+
 def check_positive(name: str, value: float) -> float:
     """Return ``value`` as a float, raising unless it is finite and > 0."""
-    value = float(value)
+    value = check_real(name, value)
     if not math.isfinite(value) or value <= 0:
         raise ValueError(f"{name} must be a finite number > 0, got {value}")
     return value
@@ -37,7 +49,7 @@ def check_count(name: str, value: int, minimum: int = 1) -> int:
 
 def check_non_negative(name: str, value: float, unit: str = "") -> float:
     """Return ``value`` as a float, raising unless it is finite and >= 0."""
-    value = float(value)
+    value = check_real(name, value)
     if not math.isfinite(value) or value < 0:
         raise ValueError(f"{name} must be a finite number >= 0{unit}, got {value}")
     return value
@@ -45,7 +57,7 @@ def check_non_negative(name: str, value: float, unit: str = "") -> float:
 
 def check_fraction(name: str, value: float) -> float:
     """Return ``value`` as a float, raising unless it lies in (0, 1]."""
-    value = float(value)
+    value = check_real(name, value)
     if not 0.0 < value <= 1.0:
         raise ValueError(f"{name} must lie in (0, 1], got {value}")
     return value
@@ -53,7 +65,7 @@ def check_fraction(name: str, value: float) -> float:
 
 def check_dt(dt: float) -> float:
     """The time step in seconds, a finite number > 0."""
-    dt = float(dt)
+    dt = check_real("dt", dt)
     if not math.isfinite(dt) or dt <= 0:
         raise ValueError(f"dt must be a finite number of seconds > 0, got {dt}")
     return dt

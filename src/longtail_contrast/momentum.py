@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import copy
 import math
-import numbers
 from typing import Any
 
 import torch
 from torch import Tensor, nn
+
+from .checks import check_positive, check_real
 
 __all__ = ["CosineMomentumSchedule", "MomentumEncoder"]
 
@@ -48,19 +49,15 @@ class CosineMomentumSchedule:
 
     def __init__(self, *, base: float = 0.95, final: float = 0.999, total: float = 120) -> None:
         for name, value in (("base", base), ("final", final)):
-            if not 0.0 <= float(value) <= 1.0:
+            if not 0.0 <= check_real(name, value) <= 1.0:
                 raise ValueError(f"{name} must lie in [0, 1], got {value}")
-        if not math.isfinite(float(total)) or float(total) <= 0:
-            raise ValueError(f"total must be a finite number > 0, got {total}")
         self.base = float(base)
         self.final = float(final)
-        self.total = float(total)
+        self.total = check_positive("total", total)
 
     def __call__(self, progress: float) -> float:
         """Momentum at ``progress`` (fractional epochs allowed), clamped to ``[0, total]``."""
-        if not isinstance(progress, numbers.Real) or isinstance(progress, bool):
-            raise TypeError(f"progress must be a real number, got {progress!r}")
-        progress = float(progress)
+        progress = check_real("progress", progress)
         if math.isnan(progress):
             raise ValueError("progress must be a number, got nan")
         e = min(max(progress, 0.0), self.total)

@@ -15,8 +15,10 @@ from torch import Tensor
 
 from ..checks import (
     check_dt,
+    check_non_negative,
     check_positions,
     check_positive,
+    check_real,
     check_result,
     check_valid,
     compute_dtype,
@@ -291,8 +293,7 @@ def state_components(
     dt = check_dt(dt)
     n, steps, _ = pos.shape
     valid = check_valid("valid", valid, (n, steps), pos.device)
-    if not math.isfinite(float(min_speed)) or float(min_speed) < 0:
-        raise ValueError(f"min_speed must be a finite number >= 0 m/s, got {min_speed}")
+    check_non_negative("min_speed", min_speed, " m/s")
     pos = pos.to(compute_dtype(pos))
     if smoothing is not None:
         pos, valid = _savitzky_golay(pos, valid, smoothing)
@@ -350,7 +351,7 @@ def state_complexity(
         ``(N,)``; a term that cannot be computed contributes 0.
     """
     for name, weight in (("alpha", alpha), ("beta", beta)):
-        if not math.isfinite(float(weight)):
+        if not math.isfinite(check_real(name, weight)):
             raise ValueError(f"{name} must be a finite number, got {weight}")
     components = state_components(pos, dt, valid, smoothing=smoothing, min_speed=min_speed)
     return check_result(

@@ -125,7 +125,7 @@ class AttributeNormalizer(nn.Module):
             )
 
     def _valid(self, values: Tensor, valid: Tensor | None) -> Tensor:
-        if valid is not None and valid.dim() == 1:
+        if isinstance(valid, Tensor) and valid.dim() == 1:
             valid = check_valid("valid", valid, (values.shape[0],), values.device)
             return valid.unsqueeze(1).expand_as(values)
         return check_valid("valid", valid, tuple(values.shape), values.device)

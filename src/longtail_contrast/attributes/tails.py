@@ -8,7 +8,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor
 
-from ..checks import check_features, check_valid
+from ..checks import check_features, check_real, check_valid
 
 __all__ = ["tail_mask", "tail_subsets"]
 
@@ -32,7 +32,7 @@ def tail_mask(values: Tensor, top_percent: float, valid: Tensor | None = None) -
         the size is exact and the result reproducible.
     """
     check_features("values", values, "(N,)", 1)
-    top_percent = float(top_percent)
+    top_percent = check_real("top_percent", top_percent)
     if not 0 < top_percent <= 100:
         raise ValueError(f"top_percent must lie in (0, 100], got {top_percent}")
     valid = check_valid("valid", valid, tuple(values.shape), values.device)

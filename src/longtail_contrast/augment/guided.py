@@ -18,6 +18,7 @@ from ..checks import (
     check_fraction,
     check_non_negative,
     check_positive,
+    check_real,
     check_valid,
     connected_zero,
 )
@@ -182,9 +183,9 @@ class AttributeGuidedAugmenter(nn.Module):
         self.min_keep = check_fraction("min_keep", min_keep)
         self.min_subset = check_fraction("min_subset", min_subset)
         self.intensity_std = check_positive("intensity_std", intensity_std)
-        if not 0.0 <= float(baseline_momentum) < 1.0:
+        self.baseline_momentum = check_real("baseline_momentum", baseline_momentum)
+        if not 0.0 <= self.baseline_momentum < 1.0:
             raise ValueError(f"baseline_momentum must lie in [0, 1), got {baseline_momentum}")
-        self.baseline_momentum = float(baseline_momentum)
         self.simplify_fill = check_choice("simplify_fill", simplify_fill, FILLS)
         self.phi_aug = _StrategyGenerator(self.num_attributes, self.hidden, len(Strategy))
         self.register_buffer("baseline", torch.zeros(()))
@@ -320,9 +321,7 @@ class AttributeGuidedAugmenter(nn.Module):
         check_features("reward", reward, "(N,)", 1)
         if reward.shape[0] != n:
             raise ValueError(f"reward must be ({n},) to match view, got {tuple(reward.shape)}")
-        weight = float(entropy_weight)
-        if not math.isfinite(weight) or weight < 0:
-            raise ValueError(f"entropy_weight must be a finite number >= 0, got {entropy_weight}")
+        weight = check_non_negative("entropy_weight", entropy_weight)
         keep = check_valid("valid", valid, (n,), log_prob.device)
         reward = reward.detach().to(log_prob.dtype)
         batch_rewards = distributed.gather_concat(reward[keep])

@@ -7,7 +7,7 @@ from typing import Any
 import torch
 
 from ..augment import AugmentedView
-from ..checks import check_count
+from ..checks import check_count, check_dt, check_non_negative
 
 __all__ = ["qcnet_view"]
 
@@ -52,8 +52,8 @@ def qcnet_view(
         raise ValueError(
             f"view must hold ({n}, {h}, 2) positions of the history, got {tuple(view.traj.shape)}"
         )
-    if not float(dt) > 0:
-        raise ValueError(f"dt must be > 0 seconds, got {dt}")
+    dt = check_dt(dt)
+    min_speed = check_non_negative("min_speed", min_speed, " m/s")
     copy = data.clone()
     agent = copy["agent"]
     traj, valid = view.traj.to(agent["position"].dtype), view.valid
@@ -64,13 +64,13 @@ def qcnet_view(
     valid_mask[:, 0] = False
     valid_mask[:, 1:h] = steps
     velocity = agent["velocity"].clone()
-    moved = (traj[:, 1:] - traj[:, :-1]) / float(dt) * steps.unsqueeze(-1)
+    moved = (traj[:, 1:] - traj[:, :-1]) / dt * steps.unsqueeze(-1)
     velocity[:, 1:h, :2] = moved
     velocity[:, 0, :2] = moved[:, 0]
     heading = agent["heading"].clone()
     speed = velocity[:, :h, :2].norm(dim=-1)
     turned = torch.atan2(velocity[:, :h, 1], velocity[:, :h, 0])
-    heading[:, :h] = torch.where(speed >= float(min_speed), turned, heading[:, :h])
+    heading[:, :h] = torch.where(speed >= min_speed, turned, heading[:, :h])
     agent["position"], agent["valid_mask"] = position, valid_mask
     agent["velocity"], agent["heading"] = velocity, heading
     return copy

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import torch
 from torch import Tensor, nn
 
@@ -12,7 +10,9 @@ from ..checks import (
     check_choice,
     check_features,
     check_labels,
+    check_non_negative,
     check_positive,
+    check_real,
     check_valid,
     compute_dtype,
     connected_zero,
@@ -107,12 +107,10 @@ class FDCLLoss(nn.Module):
     ) -> None:
         super().__init__()
         self.temperature = check_positive("temperature", temperature)
-        if not 0.0 < float(alpha) < 1.0:
+        self.alpha = check_real("alpha", alpha)
+        if not 0.0 < self.alpha < 1.0:
             raise ValueError(f"alpha must lie in (0, 1), got {alpha}")
-        if not math.isfinite(float(focusing)) or float(focusing) < 0:
-            raise ValueError(f"focusing must be a finite number >= 0, got {focusing}")
-        self.alpha = float(alpha)
-        self.focusing = float(focusing)
+        self.focusing = check_non_negative("focusing", focusing)
         self.weighting = check_choice("weighting", weighting, WEIGHTINGS)
         self.denominator = check_choice("denominator", denominator, DENOMINATORS)
         self.detach_focus = bool(detach_focus)
