@@ -228,6 +228,16 @@ ENTRIES: dict[str, Entry] = {
         {"values": "float tensor", "targets": "float tensor", "valid": "mask",
          "reduction": "choice"},
     ),
+    "LongTailObjective": (
+        lambda **a: LongTailObjective(nn.Linear(3, D), **a),
+        lambda: {"dim": D, "num_samples": N, "epochs": 10.0, "queue_size": 8,
+                 "num_negatives": 2, "num_clusters": 2, "efc_seed": 0, "projection_dim": 8,
+                 "reduction": "mean", "fdcl_view": "online", "efc_backend": "torch"},
+        {"dim": "count", "num_samples": "count", "epochs": "positive real",
+         "queue_size": "count", "num_negatives": "count", "num_clusters": "count",
+         "efc_seed": "count", "projection_dim": "count", "reduction": "choice",
+         "fdcl_view": "choice", "efc_backend": "choice"},
+    ),
     "LongTailObjective.forward": (
         lambda embedding, indices, **a: LongTailObjective(
             nn.Linear(3, D), D, N, queue_size=8, num_negatives=2
@@ -384,6 +394,7 @@ DEFINED = {
     ("LongTailObjective.forward", "indices", "below -1"),  # ids of valid agents only are read
     ("PseudoLabelBalancedSampler", "num_draws", "None"),  # one draw per sample
     ("min_ade", "k", "None"),  # every mode
+    ("LongTailObjective", "projection_dim", "None"),  # no projection head
 }
 
 CASES = [

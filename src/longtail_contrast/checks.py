@@ -30,6 +30,18 @@ def check_real(name: str, value: float) -> float:
     return float(value)
 
 
+def check_reals(name: str, values: Sequence[float], count: int) -> tuple[float, ...]:
+    """``values`` as a tuple of ``count`` floats, raising unless it is a sequence of exactly
+    that many real numbers (each as `check_real`)."""
+    if (
+        isinstance(values, str | bytes)
+        or not isinstance(values, Sequence)
+        or (len(values) != count)
+    ):
+        raise ValueError(f"{name} must be a sequence of {count} numbers, got {values!r:.80}")
+    return tuple(check_real(f"{name}[{i}]", value) for i, value in enumerate(values))
+
+
 def check_positive(name: str, value: float) -> float:
     """Return ``value`` as a float, raising unless it is finite and > 0."""
     value = check_real(name, value)

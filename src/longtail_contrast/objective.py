@@ -20,7 +20,6 @@ objective.on_epoch_end(epoch + 1)                      # EFC's schedule
 
 from __future__ import annotations
 
-import numbers
 from typing import Any
 
 import torch
@@ -34,6 +33,7 @@ from .checks import (
     check_count,
     check_features,
     check_labels,
+    check_reals,
     check_valid,
     connected_zero,
 )
@@ -165,21 +165,19 @@ class LongTailObjective(nn.Module):
         reduction: str = "mean",
     ) -> None:
         super().__init__()
-        if not _weights(lambdas, 3) or any(not float(w) >= 0 for w in lambdas):
+        self.lambdas = check_reals("lambdas", lambdas, 3)
+        if any(not weight >= 0 for weight in self.lambdas):
             raise ValueError(f"lambdas must be three weights >= 0, got {lambdas!r}")
         if projection_dim is not None:
             projection_dim = check_count("projection_dim", projection_dim)
         self.dim = check_count("dim", dim)
         if isinstance(attribute_heads, AttributeHeads) and attribute_heads.dim != self.dim:
             raise ValueError(f"attribute_heads must have dim {dim}, got {attribute_heads.dim}")
-        self.lambdas = tuple(float(w) for w in lambdas)
         self.reduction = check_choice("reduction", reduction, SCALAR_REDUCTIONS)
         self.efc_normalize = bool(efc_normalize)
         self.fdcl_during_warmup = bool(fdcl_during_warmup)
         self.fdcl_view = check_choice("fdcl_view", fdcl_view, FDCL_VIEWS)
-        if not _weights(momentum, 2):
-            raise ValueError(f"momentum must be two numbers (base, final), got {momentum!r}")
-        base, final = momentum
+        base, final = check_reals("momentum", momentum, 2)
         with argument_names({"base": "momentum[0]", "final": "momentum[1]", "total": "epochs"}):
             schedule = CosineMomentumSchedule(base=base, final=final, total=epochs)
         self.key_encoder = MomentumEncoder(encoder, schedule)
@@ -385,14 +383,3 @@ class LongTailObjective(nn.Module):
         """After epoch ``epoch`` (1-based count of finished epochs): EFC's schedule; returns
         whether it re-clustered."""
         return self.efc.step(epoch)
-
-
-def _weights(values: Any, count: int) -> bool:
-    """Whether ``values`` is a sequence of ``count`` real numbers (not strings or bools)."""
-    try:
-        items = list(values)
-    except TypeError:
-        return False
-    return len(items) == count and all(
-        isinstance(item, numbers.Real) and not isinstance(item, bool) for item in items
-    )
