@@ -267,6 +267,62 @@ def test_autocast_bfloat16_gives_finite_outputs_and_a_float32_loss():
     assert all(bool(torch.isfinite(p.grad).all()) for p in heads.parameters() if p.grad is not None)
 
 
+BF16_ROUNDOFF = 2.0**-8  # u of bfloat16: 8 significant bits
+
+
+def gate_gradient_drift(seed: int, n: int = 256, k: int = 6, d: int = 64) -> float:
+    """Relative L2 error of phi_g's gradient under bfloat16 autocast against float32."""
+    torch.manual_seed(seed)
+    heads = AttributeHeads(d, num_heads=4)
+    g = torch.Generator().manual_seed(seed)
+    context, weight = torch.randn(2, n, k, d, generator=g)
+    grads = []
+    for enabled in (False, True):
+        heads.zero_grad()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=enabled):
+            out = heads(context)
+        (out.fused.float() * weight).sum().backward()
+        grads.append(torch.cat([p.grad.flatten() for p in heads.gate.parameters()]))
+    return float((grads[1] - grads[0]).norm() / grads[0].norm())
+
+
+def test_gate_gradients_under_bfloat16_autocast_drift_by_a_few_roundings_only() -> None:
+    # phi_g runs in float32: ~1.3 u (measured 3e-3 to 6e-3); in bfloat16 the rounding of its
+    # ReLU's pre-activations flipped some units and the drift was 1.6e-2 to 3e-2 (> 3 u) here
+    drifts = [gate_gradient_drift(seed) for seed in range(3)]
+    assert max(drifts) < 3 * BF16_ROUNDOFF, drifts
+    assert min(drifts) > 0  # the rest of the module did run in bfloat16
+
+
+@pytest.mark.parametrize(
+    ("module", "context"),
+    [(F64, torch.float32), (F64, torch.bfloat16), (torch.float32, F64)],
+)
+def test_float64_mixed_with_another_dtype_under_autocast_raises_naming_context(
+    module: torch.dtype, context: torch.dtype
+) -> None:
+    # autocast leaves float64 alone: the attention would clash on dtypes deep inside
+    heads = make_heads().to(module)
+    with (
+        torch.autocast("cpu", dtype=torch.bfloat16),
+        pytest.raises(TypeError, match=r"context must have the dtype.*autocast leaves float64"),
+    ):
+        heads(make_context(2, 3, 8).to(context))
+
+
+def test_gates_keep_the_autocast_dtype_though_computed_in_float32() -> None:
+    torch.manual_seed(0)
+    heads = AttributeHeads(8, num_heads=2)
+    context = torch.randn(5, 3, 8)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out = heads(context)
+        inside = heads.gate(context.mean(dim=1))  # what autocast alone gives phi_g
+    assert out.gates.dtype == out.features.dtype == out.values.dtype == torch.bfloat16
+    assert out.fused.dtype == torch.float32 and inside.dtype == torch.bfloat16
+    expected = torch.sigmoid(heads.gate(context.mean(dim=1)))  # float32, outside autocast
+    assert torch.equal(out.gates, expected.to(torch.bfloat16))
+
+
 def test_float64_module_keeps_float64():
     out = make_heads()(make_context(2, 3, 8))
     assert all(t.dtype == F64 for t in out)
@@ -437,6 +493,47 @@ def test_loss_is_float32_under_autocast_and_float64_stays_float64():
         assert attribute_loss(values, targets).dtype == torch.float32
     assert attribute_loss(values.double(), targets).dtype == F64
     assert attribute_loss(values, targets.double()).dtype == F64
+
+
+@pytest.mark.parametrize("reduction", ["mean", "sum", "none"])
+@pytest.mark.parametrize(
+    ("values", "dtype"), [(1e20, torch.float32), (1e20, torch.bfloat16), (1e160, F64)]
+)
+def test_finite_values_whose_squared_error_overflows_raise_naming_values(
+    values: float, dtype: torch.dtype, reduction: str
+) -> None:
+    compute = "torch.float64" if dtype == F64 else "torch.float32"
+    with pytest.raises(ValueError, match=rf"^values and targets are too far apart for {compute}"):
+        attribute_loss(
+            torch.full((4, 3), values, dtype=dtype), torch.zeros(4, 3), reduction=reduction
+        )
+
+
+def test_a_sum_of_squares_that_overflows_raises_though_each_square_is_finite() -> None:
+    values = torch.full((4, 3), 1e19)  # 1e38 each, 3e38 per sample, 1.2e39 in the sum
+    assert bool(torch.isfinite(attribute_loss(values, torch.zeros(4, 3), reduction="none")).all())
+    with pytest.raises(ValueError, match="values and targets are too far apart"):
+        attribute_loss(values, torch.zeros(4, 3), reduction="sum")
+
+
+def test_huge_values_stay_finite_in_float64_and_below_the_float32_limit() -> None:
+    values = torch.full((2, 3), 1e20, dtype=F64, requires_grad=True)
+    loss = attribute_loss(values, torch.zeros(2, 3))
+    torch.testing.assert_close(loss, torch.tensor(3e40, dtype=F64))
+    loss.backward()
+    assert bool(torch.isfinite(values.grad).all())
+    assert bool(torch.isfinite(attribute_loss(torch.full((2, 3), 5e18), torch.zeros(2, 3))))
+
+
+def test_masked_entries_that_would_overflow_give_a_finite_loss_and_gradient() -> None:
+    values = torch.full((4, 3), 3e38, requires_grad=True)
+    targets = torch.full((4, 3), -3e38)  # the difference itself overflows float32
+    targets[:, 0] = 3e38
+    valid = torch.tensor([[True, False, False]] * 4)
+    loss = attribute_loss(values, targets, valid)
+    loss.backward()
+    assert torch.equal(loss.detach(), torch.tensor(0.0))
+    assert torch.equal(values.grad, torch.zeros(4, 3))  # no inf * 0 = NaN from the masked
 
 
 def test_loss_does_not_modify_its_inputs():

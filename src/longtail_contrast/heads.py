@@ -9,6 +9,7 @@ every mode. `attribute_loss` is the auxiliary supervision $L_{attr}$ on the pred
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import torch
@@ -16,9 +17,11 @@ from torch import Tensor, nn
 
 from .checks import (
     REDUCTIONS,
+    all_finite,
     check_choice,
     check_count,
     check_features,
+    check_real,
     check_valid,
     compute_dtype,
     describe,
@@ -97,9 +100,25 @@ class AttributeHeads(nn.Module):
     form: $F_a = W_o (W_v F_{\text{scene}} + b_v) + b_o$. The module adds no positional
     information, so it is equivariant to a permutation of the modes.
 
-    The forward pass follows autocast like any layer (the result of `attribute_loss` is
-    float32 regardless). The value heads are only needed for `attribute_loss`; they cost
+    The value heads are only needed for `attribute_loss`; they cost
     $O(N D \cdot \text{hidden})$, negligible next to the $O(N K D^2)$ key/value projections.
+
+    **Mixed precision.** The forward pass follows autocast like any layer: ``features``,
+    ``values`` and ``gates`` come in the autocast dtype, ``fused`` in the promotion of that and
+    ``context``'s dtype (`attribute_loss` is float32 regardless). Only $\phi_g$ runs in the
+    parameters' dtype: its input $F_{\text{scene}}$ is a mean of the context, so float32 costs
+    next to nothing there and spares its ReLU the rounding (below). Under bfloat16 autocast
+    (unit roundoff $u = 2^{-8}$), against float32 on the same inputs (relative L2 error at
+    ``N = 4096, K = 6, D = 128``): the outputs stay within $2u$ (``features`` 4e-3,
+    ``values`` 5e-3, ``gates`` 2e-3, ``fused`` 8e-4), the gradients of the attention, the
+    queries and $\phi_g$ within 7e-3 (a plain `torch.nn.MultiheadAttention`: 4e-3; $\phi_g$
+    in bfloat16 was 4e-2). The gradient that `attribute_loss` sends back through the value
+    heads drifts more, up to about $\sqrt u \approx$ 6e-2 (5e-2 on ``context``, 2e-2 on
+    ``in_proj_weight``, 1e-2 on the heads' first layer): the rounding of $F_a$ flips about
+    0.1 % of the heads' ReLUs, each switching a unit's gradient on or off, so the error grows
+    like $\sqrt u$, not $u$. That is inherent to a ReLU fed bfloat16 (a plain
+    MultiheadAttention followed by a ReLU MLP shows the same 5e-2, a smooth activation 6e-3);
+    only a float32 attention, the bulk of the cost, would remove it.
 
     Examples
     --------
@@ -127,9 +146,9 @@ class AttributeHeads(nn.Module):
         if self.dim % self.num_heads != 0:
             raise ValueError(f"num_heads must divide dim, got dim={dim}, num_heads={num_heads}")
         self.hidden = self.dim if hidden is None else check_count("hidden", hidden)
-        if not 0.0 <= float(dropout) < 1.0:
+        self.dropout = check_real("dropout", dropout)
+        if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout must lie in [0, 1), got {dropout}")
-        self.dropout = float(dropout)
 
         self.queries = nn.Parameter(torch.empty(len(_ATTRIBUTES), self.dim))  # q_e, q_r, q_s
         nn.init.trunc_normal_(self.queries, std=0.02)
@@ -153,7 +172,8 @@ class AttributeHeads(nn.Module):
         ----------
         context : Tensor
             ``(N, K, D)`` mode features $F_{\text{context}}$, ``K >= 1``, ``D == dim``, in the
-            dtype of the module's parameters (or any floating dtype under autocast).
+            dtype of the module's parameters (or, under autocast, any floating dtype but
+            float64: autocast leaves float64 alone, so float64 must meet float64).
         valid : Tensor, optional
             ``(N, K)`` bool, True = valid mode. Invalid modes are left out of
             $F_{\text{scene}}$ (a mean over the valid modes) and of the attention, and their
@@ -179,7 +199,7 @@ class AttributeHeads(nn.Module):
         values = torch.cat(
             [head(features[:, a]) for a, head in enumerate(self.value_heads.values())], dim=1
         )  # y_e, y_r, y_s, (N, 3)
-        gates = torch.sigmoid(self.gate(scene))  # g, (N, 3)
+        gates = self._gates(scene).to(features.dtype)  # g, (N, 3)
         gated = (gates.unsqueeze(2) * features).sum(dim=1)  # F_gated, (N, D)
         fused = context + gated.unsqueeze(1)  # F_fused, broadcast over the K modes
         if valid is not None:
@@ -210,12 +230,33 @@ class AttributeHeads(nn.Module):
             features = features * has_mode[:, None, None].to(features.dtype)
         return features
 
+    def _gates(self, scene: Tensor) -> Tensor:
+        r"""$g = \sigma(\phi_g(F_{scene}))$, ``(N, 3)``; under autocast in the parameters' dtype.
+
+        $F_{scene}$ is a mean of the context, so it arrives in the context's dtype (float32 in
+        the usual mixed-precision setup); $\phi_g$ is small (``O(N D hidden)``). Rounding its
+        ReLU's pre-activations to bfloat16 flips the ReLU for about 0.1 % of them, each flip
+        switching that unit's whole gradient on or off, which made ``gate.0``'s gradient
+        drift ~4e-2 from float32, ten times the rest of the module (see the class Notes).
+        """
+        if not _autocast_enabled(scene.device.type):
+            return torch.sigmoid(self.gate(scene))
+        with torch.autocast(device_type=scene.device.type, enabled=False):
+            return torch.sigmoid(self.gate(scene.to(self.queries.dtype)))
+
     def _check_dtype(self, context: Tensor) -> None:
         expected = self.queries.dtype
-        if context.dtype != expected and not _autocast_enabled(context.device.type):
+        if context.dtype == expected:
+            return
+        if not _autocast_enabled(context.device.type):
             raise TypeError(
                 f"context must have the dtype of the module's parameters ({expected}), got "
                 f"{context.dtype}; convert one of them or run under autocast"
+            )
+        if torch.float64 in (expected, context.dtype):  # else a dtype clash inside the attention
+            raise TypeError(
+                f"context must have the dtype of the module's parameters ({expected}), got "
+                f"{context.dtype}: autocast leaves float64 alone, so convert one of them"
             )
 
     def extra_repr(self) -> str:
@@ -263,6 +304,14 @@ def attribute_loss(
         Scalar, or ``(N,)`` for ``reduction="none"``; float32 (float64 if an input is
         float64), also under autocast. With nothing valid, a zero connected to the graph.
 
+    Raises
+    ------
+    ValueError
+        For finite ``values`` and ``targets`` so far apart that the loss overflows its dtype
+        (an entry with $|\hat y - y|$ beyond about 1e19 in float32 or 1e154 in float64, or a
+        sum of many just below), rather than returning inf: like the library's other overflow
+        checks, the result is finite or an error. Masked entries never overflow it.
+
     Examples
     --------
     >>> values = torch.randn(4, 3, requires_grad=True)
@@ -287,14 +336,24 @@ def attribute_loss(
     with torch.autocast(device_type=values.device.type, enabled=False):
         dtype = torch.promote_types(compute_dtype(values), compute_dtype(targets))
         predicted = values.to(dtype)
-        squared = (predicted - targets.to(dtype)).square()  # (N, 3)
+        difference = predicted - targets.to(dtype)  # (N, 3)
         if entry_valid is None:
             sample_valid = torch.ones(n, dtype=torch.bool, device=values.device)
         else:
-            squared = torch.where(entry_valid, squared, 0.0)
+            # masked before squaring: a masked entry that overflows gives no inf * 0 = NaN grad
+            difference = torch.where(entry_valid, difference, 0.0)
             sample_valid = entry_valid.any(dim=1)
-        per_sample = squared.sum(dim=1)  # L_attr,i, (N,)
-    return reduce_loss(per_sample, sample_valid, reduction, predicted)
+        per_sample = difference.square().sum(dim=1)  # L_attr,i, (N,)
+    loss = reduce_loss(per_sample, sample_valid, reduction, predicted)
+    if not all_finite(loss):  # finite inputs (checked above) whose squared error overflows
+        raise ValueError(
+            f"values and targets are too far apart for {dtype}: the squared error overflows it "
+            f"(|values - targets| reaches {float(difference.abs().max()):.3g}; {dtype} holds "
+            f"the square of at most {math.sqrt(torch.finfo(dtype).max):.2g}, and a sum of "
+            "squares less); rescale them (normalised attributes are O(1), see "
+            "AttributeNormalizer) or pass float64"
+        )
+    return loss
 
 
 def _mlp(dim: int, hidden: int, out: int) -> nn.Sequential:

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor
 
 from ..checks import (
+    check_count,
     check_dt,
     check_non_negative,
     check_positions,
@@ -360,24 +361,29 @@ def state_complexity(
 
 
 def _savitzky_golay(pos: Tensor, valid: Tensor, window: int) -> tuple[Tensor, Tensor]:
-    """Cubic Savitzky–Golay smoothing along time; points whose window is not fully valid drop."""
+    """Cubic Savitzky–Golay smoothing along time; points whose window is not fully valid drop.
+
+    The convolutions run outside autocast, in ``pos``'s dtype (float32 or float64): under
+    bfloat16 autocast they would smooth 60 % off.
+    """
     from scipy.signal import savgol_coeffs
 
-    if int(window) != window or window < 5 or window % 2 == 0:
+    if check_count("smoothing", window, 5) % 2 == 0:
         raise ValueError(f"smoothing must be an odd window length >= 5, got {window}")
     n, steps, _ = pos.shape
     if steps < window or n == 0:
         return pos, torch.zeros_like(valid)
     weights = torch.as_tensor(savgol_coeffs(window, 3), dtype=pos.dtype, device=pos.device)
     signal = (pos * valid.unsqueeze(-1)).permute(0, 2, 1).reshape(n * 2, 1, steps)
-    smoothed = torch.nn.functional.conv1d(signal, weights.flip(0).view(1, 1, -1))
-    window_valid = (
-        torch.nn.functional.conv1d(
-            valid.to(pos.dtype).unsqueeze(1),
-            torch.ones(1, 1, window, dtype=pos.dtype, device=pos.device),
-        ).squeeze(1)
-        > window - 0.5
-    )
+    with torch.autocast(device_type=pos.device.type, enabled=False):
+        smoothed = torch.nn.functional.conv1d(signal, weights.flip(0).view(1, 1, -1))
+        window_valid = (
+            torch.nn.functional.conv1d(
+                valid.to(pos.dtype).unsqueeze(1),
+                torch.ones(1, 1, window, dtype=pos.dtype, device=pos.device),
+            ).squeeze(1)
+            > window - 0.5
+        )
     half = window // 2
     out = torch.zeros_like(pos)
     out[:, half : steps - half] = smoothed.view(n, 2, -1).permute(0, 2, 1)
