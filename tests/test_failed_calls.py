@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from torch import Tensor, nn
 
 from longtail_contrast import (
+    AgentIndexMap,
     AMCLLoss,
     AttributeGuidedAugmenter,
     CosineMomentumSchedule,
@@ -281,3 +282,48 @@ def test_a_failed_set_epoch_keeps_the_samplers_epoch(epoch: object) -> None:
     with pytest.raises(REFUSALS):
         sampler.set_epoch(epoch)  # type: ignore[arg-type]
     assert sampler.epoch == 4
+
+
+def stateful_components(data: st.DataObject) -> dict[str, nn.Module]:
+    queue = NegativeQueue(8, D)
+    queue.enqueue(keys(data, 5), torch.arange(5))
+    augmenter = AttributeGuidedAugmenter()
+    augmenter.policy_loss(augmenter(keys(data, 10).view(2, 5, 4)[..., :2], None,
+                                    keys(data, 2)[:, :3]), torch.rand(2))  # fmt: skip
+    return {
+        "NegativeQueue": queue,
+        "EvolvingFeatureClustering": clustering(data),
+        "AttributeNormalizer": AttributeNormalizer().fit(keys(data, 10)[:, :3].abs()),
+        "AgentIndexMap": AgentIndexMap([2, 3, 1]),
+        "AttributeGuidedAugmenter": augmenter,
+    }
+
+
+@given(data=st.data())
+def test_a_checkpoint_that_does_not_fit_loads_nothing(data: st.DataObject) -> None:
+    """``nn.Module.load_state_dict`` copies what fits and raises for the rest; the components
+    check their own entries first, so a bad checkpoint leaves their buffers as they were."""
+    name = data.draw(st.sampled_from(sorted(stateful_components(data))), label="component")
+    component = stateful_components(data)[name]
+    state = {key: value.clone() + 1 for key, value in component.state_dict().items()}
+    own = sorted(key for key in state if "." not in key)
+    broken = data.draw(st.sampled_from(own), label="entry")
+    how = data.draw(st.sampled_from(["longer", "missing", "not a tensor"]), label="corruption")
+    if how == "longer":
+        value = state[broken]
+        state[broken] = torch.cat([value, value[:1]]) if value.dim() else value.reshape(1)
+    elif how == "missing":
+        del state[broken]
+    else:
+        state[broken] = 1.0  # type: ignore[assignment]
+    if name == "EvolvingFeatureClustering" and (broken, how) in (
+        ("stability_history", "longer"),
+        ("cluster_epochs", "longer"),
+        ("shard_layout", "missing"),
+    ):
+        return  # the histories take the checkpoint's length; no layout is an unsharded bank
+    before = snapshot(component)
+    with pytest.raises(RuntimeError):
+        component.load_state_dict(state)
+    for key in own:  # a submodule (the augmenter's policy network) loads as PyTorch loads it
+        assert torch.equal(component.state_dict()[key], before[key]), key

@@ -18,12 +18,13 @@ REDUCTIONS = ("mean", "sum", "none")
 SCALAR_REDUCTIONS = ("mean", "sum")  # where a per-item result has no meaning
 
 
-def check_real(name: str, value: float) -> float:
+def check_real(name: str, value: float | Tensor) -> float:
     """Return ``value`` as a float, raising a TypeError unless it is a real number (Python,
     NumPy or a one-element real tensor; not a bool or a string). NaN passes: ranges are the
     caller's."""
-    one_real = isinstance(value, Tensor) and value.numel() == 1 and not value.is_complex()
-    if one_real and value.dtype != torch.bool:
+    if isinstance(value, Tensor):
+        if value.numel() != 1 or value.dtype == torch.bool or value.is_complex():
+            raise TypeError(f"{name} must be a real number, got {describe(value)}")
         return float(value.item())
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {value!r:.80}")

@@ -21,6 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from . import distributed
+from ._state import refuse_mismatched
 from .checks import check_choice, check_count, check_features, check_labels
 from .kmeans import Points, assign, kmeans_faiss, lloyd, seed
 
@@ -415,11 +416,21 @@ class EvolvingFeatureClustering(nn.Module):
         return ids
 
     def _load_from_state_dict(
-        self, state_dict: dict[str, Any], prefix: str, *args: Any, **kwargs: Any
+        self,
+        state_dict: dict[str, Any],
+        prefix: str,
+        local_metadata: dict[str, Any],
+        strict: bool,
+        missing_keys: list[str],
+        unexpected_keys: list[str],
+        error_msgs: list[str],
     ) -> None:
         if prefix + "shard_layout" not in state_dict and prefix + "bank" in state_dict:
             # a checkpoint from before the bank could be sharded holds one whole bank
             state_dict[prefix + "shard_layout"] = torch.tensor([0, 1])
+        histories = ("stability_history", "cluster_epochs")
+        if refuse_mismatched(self, state_dict, prefix, strict, missing_keys, error_msgs, histories):
+            return
         layout = state_dict.get(prefix + "shard_layout")
         if layout is not None and not torch.equal(layout.cpu(), self.shard_layout.cpu()):
             rank, count = layout.tolist()
@@ -431,11 +442,13 @@ class EvolvingFeatureClustering(nn.Module):
                 "strict=False: the bank refills as training writes it)"
             )
         # the histories grow with training: take the checkpoint's length before copying
-        for name in ("stability_history", "cluster_epochs"):
+        for name in histories:
             incoming = state_dict.get(prefix + name)
             if incoming is not None:
                 setattr(self, name, torch.empty_like(incoming, device=getattr(self, name).device))
-        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+        super()._load_from_state_dict(
+            state_dict, prefix, local_metadata, strict, missing_keys, unexpected_keys, error_msgs
+        )
 
     def extra_repr(self) -> str:
         shards = f", shard {self.shard_rank} of {self.shard_count}" if self.sharded else ""

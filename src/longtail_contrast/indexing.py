@@ -12,8 +12,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
+from ._state import LoadsWhole
 from .checks import check_count, check_labels, check_valid
 
 __all__ = ["AgentIndexMap", "agent_indices"]
@@ -84,7 +85,7 @@ def agent_indices(
     return torch.where(mask, ids, torch.full_like(ids, -1))
 
 
-class AgentIndexMap(nn.Module):
+class AgentIndexMap(LoadsWhole):
     """Compact dataset-wide ids for flat agents: agent ``j`` of scene ``s`` gets
     ``offsets[s] + j``, so that a bank of ``num_samples = sum(agent_counts)`` rows holds only
     agents that exist.

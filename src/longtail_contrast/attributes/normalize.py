@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import torch
-from torch import Tensor, nn
+from torch import Tensor
 
+from .._state import LoadsWhole
 from ..checks import check_choice, check_count, check_features, check_valid
 
 __all__ = ["AttributeNormalizer"]
@@ -13,7 +14,7 @@ METHODS = ("log1p_standard", "quantile")
 _QUANTILE_LEVELS = 101
 
 
-class AttributeNormalizer(nn.Module):
+class AttributeNormalizer(LoadsWhole):
     r"""A per-attribute monotone transform fitted on training attributes.
 
     The attributes live on very different scales (metres, s$^{-1}$, m/s³ + rad/s) and

@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
+from .._state import LoadsWhole
 from ..checks import (
     check_choice,
     check_count,
@@ -68,7 +69,7 @@ class AugmentedView(NamedTuple):
     entropy: Tensor
 
 
-class AttributeGuidedAugmenter(nn.Module):
+class AttributeGuidedAugmenter(LoadsWhole):
     r"""Pick one augmentation and its intensity per agent from its long-tail attributes.
 
     $\phi_{aug}$ is a small network (two MLPs, see ``hidden``) on the attribute vector

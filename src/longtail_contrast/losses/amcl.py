@@ -6,6 +6,7 @@ import torch
 from torch import Tensor, nn
 
 from .. import distributed
+from .._state import LoadsWhole
 from ..checks import (
     REDUCTIONS,
     check_choice,
@@ -24,7 +25,7 @@ from ._unit import unit_vectors
 __all__ = ["AMCLLoss", "NegativeQueue"]
 
 
-class NegativeQueue(nn.Module):
+class NegativeQueue(LoadsWhole):
     """A FIFO queue of keys (and their dataset indices) kept in persistent buffers.
 
     Writes wrap around modulo ``size``; any batch size is accepted (a batch
