@@ -51,6 +51,7 @@ nav:
   - Install: install.md
   - Conventions: conventions.md
   - Distributed training: distributed.md
+  - Reliability: reliability.md
   - Components:
       - Momentum: components/momentum.md
       - AMCL: components/amcl.md
