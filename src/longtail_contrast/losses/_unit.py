@@ -6,9 +6,10 @@ import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-# Rows whose largest |entry| lies in [2^-40, 2^40] are normalised as they are, bit for bit
-# like F.normalize; outside it (where the squared norm of a float32 row under- or overflows,
-# or falls below F.normalize's eps of 1e-12) they are first scaled by a power of two.
+# Rows whose largest |entry| lies in [2^-40, 2^40] are normalised as they are (by F.normalize
+# itself when every row does, so values, gradients and the graph are those of F.normalize);
+# rows outside it, where the squared norm of a float32 row under- or overflows or falls below
+# F.normalize's eps of 1e-12, are first scaled by a power of two.
 _SAFE_EXPONENT = 40
 
 
@@ -36,5 +37,8 @@ def unit_vectors(x: Tensor, dim: int) -> Tensor:
     peak = x.detach().abs().amax(dim=dim, keepdim=True)
     exponent = torch.floor(torch.log2(peak))
     safe = (peak == 0) | (exponent.abs() <= _SAFE_EXPONENT)
+    if bool(safe.all()):
+        # no scaling node in the graph: the backward sums its gradients in the same order
+        return F.normalize(x, dim=dim)
     scale = torch.where(safe, 1.0, torch.exp2(-exponent)).to(x.dtype)
     return F.normalize(x * scale, dim=dim)
