@@ -79,7 +79,7 @@ class Points:
         direct = data.dtype == torch.float32 and self._row_of is None
         self._buffer = None if direct else torch.empty(size, device=data.device)
         self._staging = None if self._row_of is None else data.new_empty(size)
-        self.scale = 1.0
+        self.scale = 1.0  # chunks() reads the scale: the peak is found in the data's units
         self.scale = _scale_for(self._peak())
         if self.scale != 1.0 and self._buffer is None:
             self._buffer = torch.empty(size, device=data.device)  # direct reads cannot scale
