@@ -177,7 +177,9 @@ def test_features_near_1e30_cluster_as_the_same_features_near_1(backend: str) ->
     for scale in (1.0, 1e30, 1e-30):
         efc = EvolvingFeatureClustering(21, D, num_clusters=3, warmup_epochs=0, backend=backend)
         efc.update(features * scale, torch.arange(21))
+        bank = efc.bank.clone()
         assert efc.step(0)
+        assert torch.equal(efc.bank, bank)  # the points are scaled as read, not in the bank
         labels[scale] = efc.assignments
         torch.testing.assert_close(efc.centroids / scale, features.view(3, 7, D).mean(1)[
             efc.assignments[::7].long().argsort()], rtol=1e-4, atol=1e-4)  # fmt: skip

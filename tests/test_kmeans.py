@@ -152,6 +152,27 @@ def test_chunked_reads_of_a_masked_float16_bank_equal_one_float32_pass(
     torch.testing.assert_close(centroids, whole_centroids, rtol=1e-6, atol=1e-6)
 
 
+@pytest.mark.parametrize("scale", [1.0, 2.0**100, 2.0**-100])
+def test_kmeans_scales_a_copy_and_leaves_the_features_as_they_were(scale: float) -> None:
+    """Outside 2^+-32 the points are scaled by a power of two, as read: never in place, so
+    neither the caller's features nor a float32 bank (which faiss's copy would alias) move."""
+    generator = torch.Generator().manual_seed(0)
+    features = torch.randn(40, 3, generator=generator) * scale
+    before = features.clone()
+    initial = features[:3].clone()
+    for centroids, labels in (
+        kmeans.kmeans_faiss(features, initial, 5),
+        kmeans_torch(features, initial, 5),
+    ):
+        assert torch.equal(features, before)
+        assert labels.shape == (40,) and bool(torch.isfinite(centroids).all())
+    kmeans_plus_plus(features, 3, torch.Generator().manual_seed(0))
+    assert torch.equal(features, before)
+    points = Points(features)
+    points.gather()
+    assert torch.equal(features, before)
+
+
 def test_a_float16_bank_clusters_as_its_float32_copy() -> None:
     features = blobs(3, 200, 8, 4).half().float()  # exactly representable in float16
     labels = {}

@@ -123,7 +123,8 @@ class Points:
     def gather(self) -> Tensor:
         """``(count, D)`` float32 copy of this rank's (scaled) points (for faiss)."""
         rows = self.data if self._row_of is None else self.data[self._row_of]
-        return rows.float() if self.scale == 1.0 else rows.float().mul_(self.scale)
+        # out of place: for a float32 bank ``rows.float()`` is the bank itself
+        return rows.float() if self.scale == 1.0 else rows.float() * self.scale
 
     def all_reduce(self, tensor: Tensor) -> Tensor:
         """``tensor`` summed over the ranks holding points, in place; returns it."""
@@ -358,8 +359,8 @@ def kmeans_faiss(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor,
     # faiss's float32 squared distances overflow (or vanish) for |x| beyond 2^±32: scale by
     # a power of two, which k-means is equivariant to and float32 represents exactly
     scale = _scale_for(max(float(points.max()), -float(points.min()))) if n else 1.0
-    if scale != 1.0:
-        points *= scale
+    if scale != 1.0:  # out of place: ``points`` may share memory with ``features``
+        points = points * np.float32(scale)
     num_clusters = initial.shape[0]
     kmeans = faiss.Kmeans(
         dim,
