@@ -5,6 +5,8 @@ The layout is ``ROOT/SCENE/{train,val,test}/*.txt`` with tab-separated rows
 A window is 8 observed + 12 future annotation steps (3.2 s + 4.8 s); every
 pedestrian present at all 20 steps of a window is a target (Social-GAN's
 rule), and every other pedestrian seen at any of its steps is a neighbour.
+A window is a scene: its targets share their agents (`AgentSamples.scene`,
+`AgentSamples.agent_keys`).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ __all__ = [
 
 OBSERVED, FUTURE, DT = 8, 12, 0.4
 SCENES = ("eth", "hotel", "univ", "zara1", "zara2")
+_PEOPLE = 2**20  # an agent's key is its window * _PEOPLE + its pedestrian id
 SPLITS = ("train", "val", "test")
 
 
@@ -57,6 +60,11 @@ class TrajectoryWindows:
         ``(N,)`` int64 pedestrian id of each target.
     source : tuple[str, ...]
         File name of each window.
+    neighbour_id : Tensor
+        ``(N, A)`` int64 pedestrian id of each neighbour, -1 where there is none.
+    window : Tensor
+        ``(N,)`` int64 the window of each target, counted from ``first_window`` in file
+        order (targets of one window share their neighbours).
     """
 
     history: Tensor
@@ -66,6 +74,8 @@ class TrajectoryWindows:
     start_frame: Tensor
     agent_id: Tensor
     source: tuple[str, ...]
+    neighbour_id: Tensor
+    window: Tensor
 
     def __len__(self) -> int:
         return self.history.shape[0]
@@ -84,6 +94,8 @@ class TrajectoryWindows:
             self.start_frame,
             self.agent_id,
             self.source,
+            self.neighbour_id,
+            self.window,
         )
 
     def heading(self) -> Tensor:
@@ -98,9 +110,11 @@ class TrajectoryWindows:
         local = self.to_agent_frame()
         track = torch.cat([local.history, local.future], dim=1)
         track_valid = torch.ones(track.shape[:2], dtype=torch.bool)
-        neighbours, neighbours_valid = keep_nearest(
+        neighbours, neighbours_valid, kept = keep_nearest(
             track, track_valid, local.neighbours, local.neighbours_valid, max_neighbours, OBSERVED
         )
+        ids = torch.cat([self.agent_id.unsqueeze(1), self.neighbour_id.gather(1, kept)], dim=1)
+        keys = torch.where(ids >= 0, self.window.unsqueeze(1) * _PEOPLE + ids, -1)
         tokens = tuple(
             f"{name}:{frame}:{agent}"
             for name, frame, agent in zip(
@@ -118,6 +132,8 @@ class TrajectoryWindows:
             self.heading(),
             DT,
             tokens,
+            scene=self.window,
+            agent_keys=keys,
         )
 
 
@@ -152,12 +168,13 @@ class EthUcySource:
             raise FileNotFoundError(f"no .txt files in {self.folder}")
 
     def samples(self, max_neighbours: int = 16) -> AgentSamples:
-        """Every target window of the split in the example's batch format."""
-        return self.windows().to_samples(max_neighbours)
+        """Every target window of the split in the example's batch format (one file at a
+        time: a file's windows are only as wide as its most crowded one)."""
+        return AgentSamples.concatenate([part.to_samples(max_neighbours) for part in self._parts()])
 
     def windows(self) -> TrajectoryWindows:
         """Every target window of every file of the split, in world coordinates."""
-        parts = [read_windows(path) for path in self.files]
+        parts = self._parts()
         width = max(part.neighbours.shape[1] for part in parts)
         return TrajectoryWindows(
             torch.cat([part.history for part in parts]),
@@ -167,7 +184,18 @@ class EthUcySource:
             torch.cat([part.start_frame for part in parts]),
             torch.cat([part.agent_id for part in parts]),
             sum((part.source for part in parts), ()),
+            torch.cat([_pad_neighbours(part.neighbour_id, width, -1) for part in parts]),
+            torch.cat([part.window for part in parts]),
         )
+
+    def _parts(self) -> list[TrajectoryWindows]:
+        """The windows of each file, numbered across the files."""
+        parts, first = [], 0
+        for path in self.files:
+            part = read_windows(path, first)
+            parts.append(part)
+            first = int(part.window.max()) + 1 if len(part) else first
+        return parts
 
 
 def _read_rows(path: Path) -> np.ndarray:
@@ -190,8 +218,9 @@ def read_tracks(path: str | Path) -> list[np.ndarray]:
     return [track[:, 2:] for track in np.split(rows, starts[1:])] if len(rows) else []
 
 
-def read_windows(path: str | Path) -> TrajectoryWindows:
-    """The target windows of one ETH/UCY text file (see the module docstring)."""
+def read_windows(path: str | Path, first_window: int = 0) -> TrajectoryWindows:
+    """The target windows of one ETH/UCY text file (see the module docstring), the windows
+    numbered from ``first_window``."""
     path = Path(path)
     rows = _read_rows(path)
     frames = np.unique(rows[:, 0])
@@ -207,8 +236,12 @@ def read_windows(path: str | Path) -> TrajectoryWindows:
         grid[index_of[frame], person_index[person]] = (x, y)
         present[index_of[frame], person_index[person]] = True
 
+    if len(people) and people.max() >= _PEOPLE:
+        raise ValueError(f"{path}: pedestrian ids must be below {_PEOPLE}")
     length = OBSERVED + FUTURE
     histories, futures, others, others_valid, starts, ids = [], [], [], [], [], []
+    other_ids, windows = [], []
+    window = first_window
     for start in frames:
         wanted = start + frame_step * np.arange(length)
         if not all(frame in index_of for frame in wanted):
@@ -224,15 +257,21 @@ def read_windows(path: str | Path) -> TrajectoryWindows:
             futures.append(track[OBSERVED:])
             others.append(grid[rows_in_window][:, neighbours].transpose(1, 0, 2))
             others_valid.append(window_present[:, neighbours].T)
+            other_ids.append(people[neighbours].astype(np.int64))
             starts.append(int(start))
             ids.append(int(people[target]))
+            windows.append(window)
+        if len(targets):
+            window += 1
     width = max((len(valid) for valid in others_valid), default=0)
     count = len(histories)
     neighbours = np.zeros((count, width, length, 2), dtype=np.float32)
     neighbours_valid = np.zeros((count, width, length), dtype=bool)
+    neighbour_id = np.full((count, width), -1, dtype=np.int64)
     for i, (track, valid) in enumerate(zip(others, others_valid, strict=True)):
         neighbours[i, : len(valid)] = track
         neighbours_valid[i, : len(valid)] = valid
+        neighbour_id[i, : len(valid)] = other_ids[i]
     return TrajectoryWindows(
         torch.from_numpy(np.array(histories, dtype=np.float32).reshape(count, OBSERVED, 2)),
         torch.from_numpy(np.array(futures, dtype=np.float32).reshape(count, FUTURE, 2)),
@@ -241,13 +280,15 @@ def read_windows(path: str | Path) -> TrajectoryWindows:
         torch.tensor(starts, dtype=torch.long),
         torch.tensor(ids, dtype=torch.long),
         (path.name,) * count,
+        torch.from_numpy(neighbour_id),
+        torch.tensor(windows, dtype=torch.long),
     )
 
 
-def _pad_neighbours(tensor: Tensor, width: int) -> Tensor:
-    """Pad the neighbour axis (dim 1) with zeros / False up to ``width``."""
+def _pad_neighbours(tensor: Tensor, width: int, value: int = 0) -> Tensor:
+    """Pad the neighbour axis (dim 1) with ``value`` (zeros / False) up to ``width``."""
     missing = width - tensor.shape[1]
     if missing == 0:
         return tensor
-    padding = torch.zeros((tensor.shape[0], missing, *tensor.shape[2:]), dtype=tensor.dtype)
-    return torch.cat([tensor, padding], dim=1)
+    shape = (tensor.shape[0], missing, *tensor.shape[2:])
+    return torch.cat([tensor, tensor.new_full(shape, value)], dim=1)

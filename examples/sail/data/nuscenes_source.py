@@ -11,7 +11,9 @@ that keyframe as a neighbour over the same 17 steps, and the lane centreline nod
 target. Everything is put in the target's agent frame: origin at its current position, +x
 along its annotated heading (yaw), +y to its left. The devkit's own agent frame
 (``in_agent_frame=True``) has the heading along +y instead and returns the history newest
-first; this module works from world coordinates and never uses that frame.
+first; this module works from world coordinates and never uses that frame. A keyframe is a
+scene: its targets share their agents and lane nodes (`AgentSamples.scene`, `agent_keys`,
+`LaneGraph.keys`).
 """
 
 from __future__ import annotations
@@ -25,14 +27,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ..model.predictor import LaneGraph
-from .samples import AgentSamples, keep_nearest, to_frame
+from .samples import AgentSamples, LaneGraph, keep_nearest, to_frame
 
 __all__ = ["FUTURE_SECONDS", "HISTORY_SECONDS", "NuScenesSource", "quaternion_yaw"]
 
 HISTORY_SECONDS, FUTURE_SECONDS, DT = 2.0, 6.0, 0.5
 PAST = int(HISTORY_SECONDS / DT)  # 4 annotations before the current one
 FUTURE = int(FUTURE_SECONDS / DT)  # 12
+_AGENTS = 2**20  # an agent's key is its keyframe * _AGENTS + its index among the keyframe's
+_NODES = 2**32  # a lane node's key is its map * _NODES + its index in the map
 
 
 def _devkit() -> tuple[Any, Any, Any, Any]:
@@ -169,10 +172,11 @@ class NuScenesSource:
         for position, (_, sample_token) in enumerate(pairs):
             by_sample[sample_token].append(position)
         parts: list[AgentSamples | None] = [None] * len(pairs)
-        for sample_token, positions in tqdm(
-            by_sample.items(), desc=f"nuScenes {self.split}", leave=False
+        for index, (sample_token, positions) in enumerate(
+            tqdm(by_sample.items(), desc=f"nuScenes {self.split}", leave=False)
         ):
             scene = self._scene(sample_token)
+            scene["index"] = index
             for position in positions:
                 parts[position] = self._sample(scene, pairs[position][0], self.tokens[position])
         return AgentSamples.concatenate(parts)
@@ -210,9 +214,12 @@ class NuScenesSource:
         neighbours_valid = torch.from_numpy(
             np.stack([valid[o] for o in others]) if others else np.zeros((0, 17), dtype=bool)
         ).unsqueeze(0)
-        neighbours, neighbours_valid = keep_nearest(
+        neighbours, neighbours_valid, kept = keep_nearest(
             track, track_valid, neighbours, neighbours_valid, self.max_neighbours, PAST + 1
         )
+        slot = {other: i for i, other in enumerate(tracks)}
+        ids = torch.tensor([slot[instance]] + [slot[others[i]] for i in kept[0].tolist()])
+        keys = (scene["index"] * _AGENTS + ids).view(1, -1)
         float32 = torch.float32
         return AgentSamples(
             (track[:, : PAST + 1] * track_valid[:, : PAST + 1, None]).to(float32),
@@ -226,6 +233,8 @@ class NuScenesSource:
             DT,
             (token,),
             self._lanes(scene["location"], origin, heading),
+            scene=torch.tensor([scene["index"]]),
+            agent_keys=keys,
         )
 
     def _lanes(
@@ -237,6 +246,7 @@ class NuScenesSource:
         nodes = torch.zeros(1, width, 4)
         adjacency = torch.zeros(1, width, width, dtype=torch.bool)
         valid = torch.zeros(1, width, dtype=torch.bool)
+        keys = torch.full((1, width), -1, dtype=torch.long)
         lanes = self.lanes.get(location)
         if lanes is not None:
             x, y = origin[0].tolist()
@@ -251,4 +261,5 @@ class NuScenesSource:
                 lanes.adjacency[index][:, index].toarray()
             )
             valid[0, :count] = True
-        return LaneGraph(nodes, adjacency, valid)
+            keys[0, :count] = sorted(self.lanes).index(location) * _NODES + torch.from_numpy(index)
+        return LaneGraph(nodes, adjacency, valid, keys)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
+from typing import NamedTuple
 
 import torch
 from torch import Tensor
@@ -23,9 +24,39 @@ from longtail_contrast.attributes import (
 )
 
 from ..model.baselines import constant_velocity
-from ..model.predictor import LaneGraph
 
-__all__ = ["AgentSamples", "LongTailAttributes", "keep_nearest", "long_tail_attributes", "to_frame"]
+__all__ = [
+    "AgentSamples",
+    "LaneGraph",
+    "LongTailAttributes",
+    "keep_nearest",
+    "long_tail_attributes",
+    "to_frame",
+]
+
+
+class LaneGraph(NamedTuple):
+    """A lane graph per target, in its agent frame.
+
+    Attributes
+    ----------
+    nodes : Tensor
+        ``(N, L, 4)`` node ``(x, y, cos, sin)``: its position and the lane's direction.
+    adjacency : Tensor, optional
+        ``(N, L, L)`` bool, True where node ``i`` may attend to node ``j`` (self loops are
+        always added). ``None`` means a dense graph.
+    valid : Tensor, optional
+        ``(N, L)`` bool, True = real node (padding is False). ``None`` means all valid.
+    keys : Tensor, optional
+        ``(N, L)`` int64 one id per map node (the same node beside two targets has the same
+        key), so that `scenes.Scenes` encodes it once; ``None``: every slot is a node of
+        its own.
+    """
+
+    nodes: Tensor
+    adjacency: Tensor | None = None
+    valid: Tensor | None = None
+    keys: Tensor | None = None
 
 
 @dataclass(frozen=True)
@@ -59,6 +90,14 @@ class AgentSamples:
     lanes : LaneGraph, optional
         Lane nodes ``(N, L, 4)`` = ``(x, y, cos, sin)`` of the lane direction in the agent
         frame, their adjacency ``(N, L, L)`` and validity ``(N, L)``; ``None`` without a map.
+    scene : Tensor, optional
+        ``(N,)`` int64 the scene (window, keyframe) of each target: training batches keep a
+        scene's targets together, so that their agents are encoded once. ``None``: every
+        target is a scene of its own.
+    agent_keys : Tensor, optional
+        ``(N, 1 + A)`` int64 one id per agent of the source: the target's, then each
+        neighbour slot's (-1 = empty), the same id wherever the agent appears, so that
+        `scenes.Scenes` encodes it once; ``None``: every slot is an agent of its own.
     """
 
     history: Tensor
@@ -72,6 +111,8 @@ class AgentSamples:
     dt: float
     tokens: tuple[str, ...]
     lanes: LaneGraph | None = None
+    scene: Tensor | None = None
+    agent_keys: Tensor | None = None
 
     def __post_init__(self) -> None:
         n, steps_h, _ = self.history.shape
@@ -99,6 +140,10 @@ class AgentSamples:
             raise ValueError(f"tokens must hold {n} ids, got {len(self.tokens)}")
         if not float(self.dt) > 0:
             raise ValueError(f"dt must be > 0, got {self.dt}")
+        for name, shape in (("scene", (n,)), ("agent_keys", (n, 1 + width))):
+            value = getattr(self, name)
+            if value is not None and (value.dtype != torch.int64 or tuple(value.shape) != shape):
+                raise ValueError(f"{name} must be an int64 {shape} tensor or None")
 
     def __len__(self) -> int:
         return self.history.shape[0]
@@ -145,8 +190,9 @@ class AgentSamples:
             nodes = max(part.lanes.nodes.shape[1] for part in parts)
             lanes = LaneGraph(
                 torch.cat([_pad(p.lanes.nodes, 1, nodes) for p in parts]),
-                torch.cat([_pad(_pad(p.lanes.adjacency, 1, nodes), 2, nodes) for p in parts]),
-                torch.cat([_pad(p.lanes.valid, 1, nodes) for p in parts]),
+                _cat_or_none([_pad(_pad(p.lanes.adjacency, 1, nodes), 2, nodes) for p in parts]),
+                _cat_or_none([_pad(p.lanes.valid, 1, nodes) for p in parts]),
+                _cat_or_none([_pad(p.lanes.keys, 1, nodes, -1) for p in parts]),
             )
         elif any(part.lanes is not None for part in parts):
             raise ValueError("either every part or none has lanes")
@@ -162,6 +208,8 @@ class AgentSamples:
             parts[0].dt,
             sum((p.tokens for p in parts), ()),
             lanes,
+            _cat_or_none([p.scene for p in parts]),
+            _cat_or_none([_pad(p.agent_keys, 1, 1 + width, -1) for p in parts]),
         )
 
 
@@ -197,7 +245,7 @@ def keep_nearest(
     others_valid: Tensor,
     count: int,
     observed: int,
-) -> tuple[Tensor, Tensor]:
+) -> tuple[Tensor, Tensor, Tensor]:
     """Keep the ``count`` neighbours that came closest to the target while it was observed.
 
     Only the observed steps rank them: the choice is part of the model's input, so it must
@@ -218,8 +266,9 @@ def keep_nearest(
 
     Returns
     -------
-    tuple[Tensor, Tensor]
-        ``(N, min(A, count), T, 2)`` and the matching validity, nearest first.
+    tuple[Tensor, Tensor, Tensor]
+        ``(N, min(A, count), T, 2)``, the matching validity, nearest first, and
+        ``(N, min(A, count))`` int64 the slot each came from in ``others``.
     """
     if count < 0:
         raise ValueError(f"count must be >= 0, got {count}")
@@ -230,7 +279,7 @@ def keep_nearest(
     # neighbours not seen yet (they appear in the future) come last, in their given order
     order = closest.argsort(dim=1, stable=True)[:, :count]
     pick = order[:, :, None, None].expand(-1, -1, *others.shape[2:])
-    return others.gather(1, pick), others_valid.gather(1, pick[..., 0])
+    return others.gather(1, pick), others_valid.gather(1, pick[..., 0]), order
 
 
 @dataclass(frozen=True)
@@ -290,10 +339,19 @@ def long_tail_attributes(
     return LongTailAttributes(values, state_category(track, samples.dt, valid))
 
 
-def _pad(tensor: Tensor | None, dim: int, size: int) -> Tensor | None:
-    """Zero/False-pad ``dim`` of ``tensor`` up to ``size``."""
+def _pad(tensor: Tensor | None, dim: int, size: int, value: int = 0) -> Tensor | None:
+    """Pad ``dim`` of ``tensor`` with ``value`` (zero/False by default) up to ``size``."""
     if tensor is None or tensor.shape[dim] == size:
         return tensor
     shape = list(tensor.shape)
     shape[dim] = size - tensor.shape[dim]
-    return torch.cat([tensor, tensor.new_zeros(shape)], dim=dim)
+    return torch.cat([tensor, tensor.new_full(shape, value)], dim=dim)
+
+
+def _cat_or_none(tensors: Sequence[Tensor | None]) -> Tensor | None:
+    """The parts concatenated when every one is given, ``None`` when none is."""
+    if all(tensor is None for tensor in tensors):
+        return None
+    if any(tensor is None for tensor in tensors):
+        raise ValueError("either every part or none has each optional field")
+    return torch.cat(list(tensors))  # type: ignore[arg-type]

@@ -1,46 +1,44 @@
-"""The lane graph of the SAIL predictor and its encoder (SAIL §3.5.1): $F_m$.
+r"""The lane encoder of the SAIL predictor (SAIL §3.5.1): $F_m$, each lane node once.
 
-`LaneGraph` holds each target's lane nodes in its agent frame; `LaneGraphEncoder` embeds them
-and runs ``gat_layers`` graph attention layers over their adjacency.
+`LaneGraphEncoder` runs ``gat_layers`` graph attention layers over the lane nodes of a batch
+(`data.scenes.LaneBatch`), each node once however many targets it lies beside. A node has no
+feature of its own frame: what it learns of its lane comes from its neighbours' poses in its
+own frame (position and direction, $(x, y, \cos, \sin)$), so the tokens are invariant to
+rotations and translations of the map. Each target then reads a node through the node's
+pose in the target's frame (`layers.SceneInteractor`).
 """
 
 from __future__ import annotations
-
-from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-__all__ = ["LaneGraph", "LaneGraphEncoder"]
+from ..data.scenes import LaneBatch
+from .layers import mlp
 
+__all__ = ["LaneGraphEncoder"]
 
-class LaneGraph(NamedTuple):
-    """A lane graph per target, in its agent frame.
-
-    Attributes
-    ----------
-    nodes : Tensor
-        ``(N, L, lane_features)`` node features; ``nodes[..., :2]`` is the node's ``(x, y)``.
-    adjacency : Tensor, optional
-        ``(N, L, L)`` bool, True where node ``i`` may attend to node ``j`` (self loops are
-        always added). ``None`` means a dense graph.
-    valid : Tensor, optional
-        ``(N, L)`` bool, True = real node (padding is False). ``None`` means all valid.
-    """
-
-    nodes: Tensor
-    adjacency: Tensor | None = None
-    valid: Tensor | None = None
+_SELF_POSE = (0.0, 0.0, 1.0, 0.0)  # a node in its own frame
 
 
 class _GATLayer(nn.Module):
-    """One multi-head graph attention layer (Veličković et al.) with a residual and LayerNorm."""
+    r"""One multi-head graph attention layer (Veličković et al.) over an edge list, with the
+    sender's pose in the receiver's frame added to its message, a residual and LayerNorm:
+
+    $$
+    m_{ji} = W h_j + \phi(\text{pose}_{j \to i}), \quad
+    \alpha_{ji} = \mathrm{softmax}_{j \in \mathcal N(i)}
+        \mathrm{LeakyReLU}(a_{dst}^\top W h_i + a_{src}^\top m_{ji}), \quad
+    h_i' = \mathrm{LN}\big(h_i + W_o\, \mathrm{ELU}(\textstyle\sum_j \alpha_{ji} m_{ji})\big).
+    $$
+    """
 
     def __init__(self, dim: int, heads: int, dropout: float) -> None:
         super().__init__()
         self.heads, self.head_dim = heads, dim // heads
         self.proj = nn.Linear(dim, dim, bias=False)
+        self.pose = mlp(4, dim, dim)
         self.att_src = nn.Parameter(torch.empty(heads, self.head_dim))
         self.att_dst = nn.Parameter(torch.empty(heads, self.head_dim))
         nn.init.xavier_uniform_(self.att_src)
@@ -49,46 +47,45 @@ class _GATLayer(nn.Module):
         self.norm = nn.LayerNorm(dim)
         self.dropout = nn.Dropout(dropout)
 
-    def forward(self, x: Tensor, allowed: Tensor) -> Tensor:
-        """``x (N, L, D)``, ``allowed (N, L, L)`` bool (every row has a True) → ``(N, L, D)``."""
-        n, length, dim = x.shape
-        # (N, H, L, d): heads first, so that the softmax and the aggregation run over the
-        # innermost, contiguous axis
-        h = self.proj(x).view(n, length, self.heads, self.head_dim).transpose(1, 2)
-        dst = (h * self.att_dst.unsqueeze(1)).sum(-1)  # (N, H, L): node i as the receiver
-        src = (h * self.att_src.unsqueeze(1)).sum(-1)  # (N, H, L): node j as the sender
-        scores = F.leaky_relu(dst.unsqueeze(-1) + src.unsqueeze(-2), 0.2)  # (N, H, L_i, L_j)
-        scores = scores.masked_fill(~allowed.unsqueeze(1), float("-inf"))
-        weights = self.dropout(torch.softmax(scores, dim=-1))
-        messages = (weights @ h).transpose(1, 2).reshape(n, length, dim)
-        return self.norm(x + self.out(F.elu(messages)))
+    def forward(self, x: Tensor, senders: Tensor, receivers: Tensor, pose: Tensor) -> Tensor:
+        """``x (V, D)``, ``senders``/``receivers (E,)`` (every node receives at least one
+        edge), ``pose (E, 4)`` → ``(V, D)``."""
+        nodes, dim = x.shape
+        h = self.proj(x).view(nodes, self.heads, self.head_dim)
+        message = h[senders] + self.pose(pose).view(-1, self.heads, self.head_dim)  # (E, H, d)
+        score = (h[receivers] * self.att_dst).sum(-1) + (message * self.att_src).sum(-1)
+        score = F.leaky_relu(score, 0.2)  # (E, H)
+        # a softmax over each receiver's incoming edges
+        index = receivers.unsqueeze(1).expand(-1, self.heads)
+        peak = score.new_full((nodes, self.heads), float("-inf"))
+        peak = peak.scatter_reduce(0, index, score.detach(), reduce="amax")
+        weight = (score - peak[receivers]).exp()
+        total = weight.new_zeros(nodes, self.heads).index_add(0, receivers, weight)
+        weight = self.dropout(weight / total[receivers])
+        gathered = message.new_zeros(nodes, self.heads, self.head_dim)
+        gathered = gathered.index_add(0, receivers, weight.unsqueeze(-1) * message)
+        return self.norm(x + self.out(F.elu(gathered.reshape(nodes, dim))))
 
 
 class LaneGraphEncoder(nn.Module):
-    """Linear node embedding followed by ``layers`` graph attention layers → ``(N, L, D)``.
+    """A learned node embedding followed by ``layers`` graph attention layers along the lane
+    edges plus self loops → ``(V, D)`` node tokens."""
 
-    Attention runs over ``adjacency`` (dense when ``None``) restricted to valid nodes, plus
-    self loops; invalid (padding) nodes come out as zeros.
-    """
-
-    def __init__(self, features: int, dim: int, layers: int, heads: int, dropout: float) -> None:
+    def __init__(self, dim: int, layers: int, heads: int, dropout: float) -> None:
         super().__init__()
-        self.embed = nn.Sequential(nn.Linear(features, dim), nn.ReLU(), nn.Linear(dim, dim))
+        self.node = nn.Parameter(torch.empty(dim))
+        nn.init.normal_(self.node, std=1.0)
         self.layers = nn.ModuleList(_GATLayer(dim, heads, dropout) for _ in range(layers))
 
-    def forward(self, lanes: LaneGraph) -> Tensor:
+    def forward(self, lanes: LaneBatch) -> Tensor:
         nodes = lanes.nodes
-        n, length, _ = nodes.shape
-        valid = (
-            torch.ones(n, length, dtype=torch.bool, device=nodes.device)
-            if lanes.valid is None
-            else lanes.valid
-        )
-        allowed = valid.unsqueeze(1) & valid.unsqueeze(2)
-        if lanes.adjacency is not None:
-            allowed = allowed & lanes.adjacency
-        allowed = allowed | torch.eye(length, dtype=torch.bool, device=nodes.device)
-        x = self.embed(nodes)
+        device = self.node.device
+        loops = torch.arange(nodes, device=device)
+        senders = torch.cat([lanes.edges[0], loops])
+        receivers = torch.cat([lanes.edges[1], loops])
+        own = torch.tensor(_SELF_POSE, dtype=lanes.edge_pose.dtype, device=device)
+        pose = torch.cat([lanes.edge_pose, own.expand(nodes, 4)])
+        x = self.node.expand(nodes, -1)
         for layer in self.layers:
-            x = layer(x, allowed)
-        return x * valid.unsqueeze(-1).to(x.dtype)
+            x = layer(x, senders, receivers, pose)
+        return x

@@ -34,19 +34,18 @@ __all__ = ["baseline_run", "evaluate_run", "model_run", "predict", "sample_error
 
 @torch.no_grad()
 def predict(model: SAILPredictor, data: Prepared, batch_size: int = 256) -> tuple[Tensor, Tensor]:
-    """``(positions (N, K, T_f, 2), probs (N, K))`` of the model on every sample."""
+    """``(positions (N, K, T_f, 2), probs (N, K))`` of the model on every sample, in the
+    samples' order (the batches keep each scene's targets together)."""
     model.eval()
+    order = data.scenes.order()
     positions, probs = [], []
-    batches = torch.arange(len(data)).split(batch_size)
-    for indices in tqdm(batches, desc="predict", leave=False):
-        batch = data.samples.select(indices)
-        neighbours, neighbours_valid = batch.observed_neighbours
-        loc, prob = model.predict(
-            batch.history, batch.history_valid, neighbours, neighbours_valid, batch.lanes
-        )
+    for indices in tqdm(order.split(batch_size), desc="predict", leave=False):
+        loc, prob = model.predict(data.scenes.batch(indices))
         positions.append(loc)
         probs.append(prob)
-    return torch.cat(positions), torch.cat(probs)
+    back = torch.empty_like(order)
+    back[order] = torch.arange(len(order))
+    return torch.cat(positions)[back], torch.cat(probs)[back]
 
 
 def _run(

@@ -35,10 +35,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import random
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -50,6 +51,7 @@ from longtail_contrast import AttributeGuidedAugmenter, LongTailObjective
 from longtail_contrast.attributes import AttributeNormalizer
 
 from ..data.samples import AgentSamples, LongTailAttributes, long_tail_attributes
+from ..data.scenes import SceneBatch, Scenes
 from ..data.sources import add_source_arguments, load_samples, model_config
 from ..model.baselines import load_fde
 from ..model.losses import best_mode, task_loss
@@ -58,6 +60,7 @@ from ..model.scorer import ModeInputs
 from .checkpoints import CHECKPOINT, load_checkpoint, save_checkpoint
 
 PARTS = ("agta", "adp", "amcl", "efc", "fdcl")
+_INFERENCE_BATCH = 256  # targets per forward pass without gradients
 
 
 @dataclass
@@ -72,7 +75,11 @@ class TrainConfig:
     ``mode_refit_epochs`` passes of L_cls alone fit the mode scorer on the final predictor's
     modes after the last epoch (0: the scorer keeps what joint training gave it). They cost a
     forward pass over the training samples, whose scorer inputs are held in memory
-    (``N × (D + K D + 2 T_h + 2 K T_f)`` floats), and steps of the small scorer only.
+    (``N × (D + K D + 2 T_h + 2 K T_f)`` floats), and steps of the small scorer only: in
+    batches as large as leave 64 steps per pass, between ``batch_size`` and
+    ``mode_refit_batch_size``, with the learning rate scaled by the square root of the
+    batch's ratio to ``batch_size`` (a step of the scorer costs about the same at 32 samples
+    as at 512, so batches of 32 made the refit a third of a short ETH/UCY run).
     ``fdcl_during_warmup``, ``fdcl_view``, ``efc_normalize`` and ``projection_dim`` are the
     options of `LongTailObjective` of the same names (their defaults are the paper's reading);
     with ``fdcl_view="key"`` the step makes no second online pass, and the augmenter's reward
@@ -100,6 +107,7 @@ class TrainConfig:
     workers: int = 0
     samples_per_epoch: int | None = None
     mode_refit_epochs: int = 16
+    mode_refit_batch_size: int = 512
     fdcl_during_warmup: bool = False
     fdcl_view: str = "online"
     efc_normalize: bool = False
@@ -117,26 +125,41 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class Prepared:
-    """The samples of a split and their long-tail attributes."""
+    """The samples of a split, their long-tail attributes and the predictor's input."""
 
     samples: AgentSamples
     attributes: LongTailAttributes
+    scenes: Scenes
 
     def __len__(self) -> int:
         return len(self.samples)
 
     def select(self, indices: Tensor) -> Prepared:
         """The samples at ``indices`` with their attributes."""
-        return Prepared(self.samples.select(indices), self.attributes.select(indices))
+        samples = self.samples.select(indices)
+        return Prepared(samples, self.attributes.select(indices), Scenes.from_samples(samples))
 
 
 def prepare(samples: AgentSamples, baseline_fde: Tensor | None = None) -> Prepared:
-    """The samples with their attributes (see `data.long_tail_attributes`)."""
-    return Prepared(samples, long_tail_attributes(samples, baseline_fde))
+    """The samples with their attributes (see `data.long_tail_attributes`) and each agent
+    once, in its own frame (`data.scenes.Scenes`)."""
+    return Prepared(
+        samples, long_tail_attributes(samples, baseline_fde), Scenes.from_samples(samples)
+    )
+
+
+class Batch(NamedTuple):
+    """One training batch: the predictor's input and what the losses read."""
+
+    indices: Tensor  # (B,) the samples
+    scene: SceneBatch
+    future: Tensor  # (B, T_f, 2)
+    future_valid: Tensor  # (B, T_f)
+    attributes: Tensor  # (B, 3) raw
 
 
 class _Batches(Dataset):
-    """Index batches → sample batches, so that DataLoader workers can assemble them."""
+    """Index batches → `Batch` es, so that DataLoader workers can assemble them."""
 
     def __init__(self, data: Prepared) -> None:
         self.data = data
@@ -144,8 +167,15 @@ class _Batches(Dataset):
     def __len__(self) -> int:
         return len(self.data)
 
-    def __getitem__(self, indices: Tensor) -> tuple[Tensor, AgentSamples, Tensor]:
-        return indices, self.data.samples.select(indices), self.data.attributes.values[indices]
+    def __getitem__(self, indices: Tensor) -> Batch:
+        data = self.data
+        return Batch(
+            indices,
+            data.scenes.batch(indices),
+            data.samples.future[indices],
+            data.samples.future_valid[indices],
+            data.attributes.values[indices],
+        )
 
 
 class _Embedder(nn.Module):
@@ -200,7 +230,7 @@ class Trainer:
         parameters += [  # the objective's own (a projection head), not the shared heads
             p for p in self.objective.parameters() if p.requires_grad and id(p) not in known
         ]
-        self.optimizer = torch.optim.Adam(parameters, lr=config.lr)
+        self.optimizer = torch.optim.Adam(parameters, lr=config.lr, fused=True)
         self.normalizer = AttributeNormalizer().fit(train.attributes.values)
         self.epoch = 0
         self.log: list[dict[str, float]] = []
@@ -234,8 +264,8 @@ class Trainer:
         self.model.train()
         self.objective.train()
         self.augmenter.train()
-        order = torch.randperm(len(self.train), generator=self.generator)
-        order = order[: config.samples_per_epoch]
+        # whole scenes in a random order: a batch encodes each of its scenes' agents once
+        order = self.train.scenes.order(self.generator)[: config.samples_per_epoch]
         batches = list(order.split(config.batch_size))
         loader = DataLoader(
             _Batches(self.train),
@@ -246,8 +276,8 @@ class Trainer:
         )
         totals: dict[str, float] = {}
         progress = tqdm(loader, desc=f"epoch {self.epoch + 1}/{config.epochs}", leave=False)
-        for step, (indices, batch, attributes) in enumerate(progress):
-            loss, terms = self._losses(indices, batch, attributes)
+        for step, batch in enumerate(progress):
+            loss, terms = self._losses(batch)
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()
@@ -281,12 +311,14 @@ class Trainer:
         inputs, best = self._mode_targets()
         model.train(training)
         scorer = model.mode_scorer
-        optimizer = torch.optim.Adam(scorer.parameters(), lr=config.lr)
+        size = max(config.batch_size, min(config.mode_refit_batch_size, len(best) // 64))
+        lr = config.lr * math.sqrt(size / config.batch_size)
+        optimizer = torch.optim.Adam(scorer.parameters(), lr=lr, fused=True)
         last = float("nan")
         for _ in tqdm(range(epochs if len(best) else 0), desc="refit mode scorer", leave=False):
             order = torch.randperm(len(best), generator=self.generator)
             total = 0.0
-            for indices in order.split(config.batch_size):
+            for indices in order.split(size):
                 loss = F.cross_entropy(scorer(inputs.select(indices)), best[indices])
                 optimizer.zero_grad()
                 loss.backward()
@@ -299,28 +331,23 @@ class Trainer:
         """The scorer's inputs and the best mode of every training sample with a valid
         future step."""
         parts, best = [], []
-        samples = self.train.samples
-        for indices in torch.arange(len(self.train)).split(256):
-            batch = samples.select(indices)
-            neighbours, neighbours_valid = batch.observed_neighbours
-            inputs = self.model.mode_inputs(
-                batch.history, batch.history_valid, neighbours, neighbours_valid, batch.lanes
-            )
-            keep = batch.future_valid.any(dim=1)
+        samples, scenes = self.train.samples, self.train.scenes
+        for indices in scenes.order().split(_INFERENCE_BATCH):
+            inputs = self.model.mode_inputs(scenes.batch(indices))
+            future, future_valid = samples.future[indices], samples.future_valid[indices]
+            keep = future_valid.any(dim=1)
             parts.append(inputs.select(keep))
-            best.append(best_mode(inputs.loc, batch.future, batch.future_valid)[keep])
+            best.append(best_mode(inputs.loc, future, future_valid)[keep])
         return ModeInputs(*(torch.cat(part) for part in zip(*parts, strict=True))), torch.cat(best)
 
-    def _losses(
-        self, indices: Tensor, batch: AgentSamples, attributes: Tensor
-    ) -> tuple[Tensor, dict[str, Tensor]]:
+    def _losses(self, batch: Batch) -> tuple[Tensor, dict[str, Tensor]]:
         """The step's loss and its terms (for the log): L_task, the objective's terms and
         the augmenter's policy loss."""
         config = self.config
-        history, history_valid = batch.history, batch.history_valid
-        neighbours, neighbours_valid = batch.observed_neighbours
-        normalised = self.normalizer.transform(attributes)
-        output = self.model(history, history_valid, neighbours, neighbours_valid, batch.lanes)
+        scene = batch.scene
+        history, history_valid = scene.history, scene.history_valid
+        normalised = self.normalizer.transform(batch.attributes)
+        output = self.model(scene)
         task = task_loss(output, batch.future, batch.future_valid)["total"]
         inputs: dict[str, Tensor] = {}
         if config.adp and output.attribute_values is not None:
@@ -329,24 +356,21 @@ class Trainer:
         policy = None
         if config.amcl or config.fdcl:
             view = self.augmenter(history, history_valid, normalised, generator=self.generator)
-            surroundings = (neighbours, neighbours_valid, batch.lanes)
             # the views need only the embedding: no decoding of their modes
             if config.amcl:
-                inputs["key"] = self.objective.key(view.traj, view.valid, *surroundings)
+                inputs["key"] = self.objective.key(scene, view.traj, view.valid)
             if config.fdcl_view == "key":
                 second = inputs["key"]  # FDCL's second view: no second online pass
             else:
                 # the view changes only the history: the surroundings' tokens are the original's
-                second = self.model.embed(
-                    view.traj, view.valid, *surroundings, context=output.context
-                )
+                second = self.model.embed(scene, view.traj, view.valid, context=output.context)
                 if config.fdcl:
                     inputs["view"] = second
             if config.agta:
                 # a view far from the original in embedding space is a harder, more useful view
                 distance = 1 - torch.cosine_similarity(output.embedding, second, dim=1).detach()
                 policy = self.augmenter.policy_loss(view, distance)
-        objective = self.objective(output.embedding, indices, **inputs)
+        objective = self.objective(output.embedding, batch.indices, **inputs)
         loss = task + objective.pop("loss")
         terms = {"task": task, **objective}
         if policy is not None:

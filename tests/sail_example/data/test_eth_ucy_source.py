@@ -97,6 +97,31 @@ def test_source_reads_every_file_of_a_split(tmp_path: Path) -> None:
     assert len(windows) == 7 and set(windows.source) == {"tiny.txt"}
 
 
+def test_a_window_is_a_scene_and_keys_name_each_pedestrian(tmp_path: Path) -> None:
+    path = write_fixture(tmp_path / "hotel" / "val")
+    path.with_name("two.txt").write_text(path.read_text())  # windows numbered across files
+    source = EthUcySource(tmp_path, "hotel", "val")
+    windows, samples = source.windows(), source.samples()
+    assert len(samples) == 14 and len(torch.unique(samples.scene)) == 12  # 6 windows a file
+    for i in range(len(windows)):
+        for j in range(len(windows)):
+            same = (windows.source[i], int(windows.start_frame[i])) == (
+                windows.source[j],
+                int(windows.start_frame[j]),
+            )
+            assert same == bool(windows.window[i] == windows.window[j])
+    assert torch.equal(samples.scene, windows.window)
+    # the window of frames 0..190 holds ped 1 and ped 2 as targets, each the other's neighbour
+    first = [i for i in range(7) if windows.start_frame[i] == 0]
+    one, two = (first[0], first[1]) if windows.agent_id[first[0]] == 1 else (first[1], first[0])
+    assert int(samples.agent_keys[one, 0]) in samples.agent_keys[two, 1:].tolist()
+    assert int(samples.agent_keys[two, 0]) in samples.agent_keys[one, 1:].tolist()
+    # neighbour ids follow the kept neighbours: ped 3 (-1 where a slot is empty)
+    row = windows.agent_id.tolist().index(2)
+    assert sorted(windows.neighbour_id[row].tolist()) == [1, 3]
+    assert (samples.agent_keys[:7] < samples.agent_keys[7:].clamp(min=0).max()).all()
+
+
 @pytest.mark.parametrize(
     ("scene", "split", "error"),
     [

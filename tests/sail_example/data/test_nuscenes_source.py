@@ -98,8 +98,9 @@ def test_neighbours_are_the_nearest_other_agents_in_the_target_frame(source, sam
 
 def test_lanes_come_from_the_map_expansion(source, samples) -> None:
     assert source.has_map and samples.lanes is not None
-    nodes, adjacency, valid = samples.lanes
+    nodes, adjacency, valid, keys = samples.lanes
     assert nodes.shape == (len(samples), 64, 4) and valid.any(dim=1).all()
+    assert torch.equal(keys >= 0, valid)
     assert torch.equal(adjacency, adjacency.transpose(1, 2))  # messages flow both ways
     assert not adjacency[~valid].any()
     within = torch.linalg.vector_norm(nodes[..., :2], dim=-1)[valid]
@@ -111,6 +112,41 @@ def test_lanes_come_from_the_map_expansion(source, samples) -> None:
     nearest = distance.argmin(dim=1)
     forward = nodes[torch.arange(len(samples)), nearest, 2]
     assert (forward > 0.7).float().mean() > 0.8
+
+
+def _world(samples, i: int, points: torch.Tensor) -> torch.Tensor:
+    """Points in target ``i``'s frame back in world coordinates (float64)."""
+    heading = samples.heading[i].double()
+    cos, sin = torch.cos(heading), torch.sin(heading)
+    x, y = points[..., 0].double(), points[..., 1].double()
+    return torch.stack([cos * x - sin * y, sin * x + cos * y], -1) + samples.origin[i].double()
+
+
+def test_a_keyframe_is_a_scene_and_keys_name_the_same_agent_and_node(samples) -> None:
+    """Targets of one keyframe share a scene id; an agent's key names the same world position
+    in every target's frame that holds it, and so does a lane node's."""
+    keyframes = [token.split("_")[1] for token in samples.tokens]
+    for i in range(0, len(samples), 7):
+        for j in range(len(samples)):
+            assert (samples.scene[i] == samples.scene[j]) == (keyframes[i] == keyframes[j])
+    current: dict[int, torch.Tensor] = {}
+    for i in range(len(samples)):
+        keys = samples.agent_keys[i]
+        tracks = torch.cat([samples.history[i, -1:], samples.neighbours[i, :, 4]])
+        present = torch.cat([torch.ones(1, dtype=torch.bool), samples.neighbours_valid[i, :, 4]])
+        for key, point in zip(
+            keys[present].tolist(), _world(samples, i, tracks[present]), strict=True
+        ):
+            torch.testing.assert_close(current.setdefault(key, point), point, atol=1e-3, rtol=0)
+    assert len(current) < int((samples.agent_keys >= 0).sum())  # shared between targets
+    lanes = samples.lanes
+    nodes: dict[int, torch.Tensor] = {}
+    for i in range(len(samples)):
+        valid = lanes.valid[i]
+        for key, point in zip(
+            lanes.keys[i][valid].tolist(), _world(samples, i, lanes.nodes[i][valid]), strict=True
+        ):
+            torch.testing.assert_close(nodes.setdefault(key, point), point, atol=1e-3, rtol=0)
 
 
 def test_bad_arguments(dataroot: Path, tmp_path: Path) -> None:

@@ -8,8 +8,13 @@ from dataclasses import replace
 import pytest
 import torch
 
-from examples.sail.data.samples import AgentSamples, keep_nearest, long_tail_attributes, to_frame
-from examples.sail.model.predictor import LaneGraph
+from examples.sail.data.samples import (
+    AgentSamples,
+    LaneGraph,
+    keep_nearest,
+    long_tail_attributes,
+    to_frame,
+)
 
 
 def samples(n: int = 3, neighbours: int = 2, lanes: int | None = None) -> AgentSamples:
@@ -54,17 +59,19 @@ def test_keep_nearest_ranks_by_the_history_only() -> None:
     others = torch.tensor([[[9.0, 0.0]] * 3 + [[0.1, 0.0]] * 3, [[1.0, 0.0]] * 6, [[4.0, 0]] * 6])
     others = others.unsqueeze(0)
     others_valid = torch.ones(1, 3, 6, dtype=torch.bool)
-    kept, _ = keep_nearest(track, valid, others, others_valid, 2, observed=3)
+    kept, _, slots = keep_nearest(track, valid, others, others_valid, 2, observed=3)
+    assert slots.tolist() == [[1, 2]]
     torch.testing.assert_close(kept[0, :, 0, 0], torch.tensor([1.0, 4.0]))
     # moving the future never changes the choice
     moved = others.clone()
     moved[:, :, 3:] = 100.0
-    again, _ = keep_nearest(track, valid, moved, others_valid, 2, observed=3)
+    again, _, _ = keep_nearest(track, valid, moved, others_valid, 2, observed=3)
     torch.testing.assert_close(again[:, :, :3], kept[:, :, :3])
     # a neighbour seen only in the future comes after every seen one
     late = others_valid.clone()
     late[0, 1, :3] = False
-    order, _ = keep_nearest(track, valid, others, late, 3, observed=3)
+    order, _, slots = keep_nearest(track, valid, others, late, 3, observed=3)
+    assert slots.tolist() == [[2, 0, 1]]
     torch.testing.assert_close(order[0, :, 0, 0], torch.tensor([4.0, 9.0, 1.0]))
     assert keep_nearest(track, valid, others, others_valid, 5, 3)[0].shape == others.shape
     with pytest.raises(ValueError, match="count"):
@@ -100,6 +107,33 @@ def test_bad_shapes_are_refused() -> None:
         replace(good, tokens=("only one",))
     with pytest.raises(ValueError, match="dt"):
         replace(good, dt=0.0)
+    with pytest.raises(ValueError, match="scene must be an int64"):
+        replace(good, scene=torch.zeros(3))
+    with pytest.raises(ValueError, match="agent_keys must be an int64"):
+        replace(good, agent_keys=torch.zeros(3, 2, dtype=torch.long))  # 1 + A = 3 columns
+
+
+def test_concatenate_pads_keys_with_minus_one() -> None:
+    a, b = samples(3, 2, lanes=4), samples(2, 5, lanes=6)
+    a = replace(
+        a,
+        scene=torch.tensor([0, 0, 1]),
+        agent_keys=torch.arange(9).view(3, 3),
+        lanes=a.lanes._replace(keys=torch.arange(12).view(3, 4)),
+    )
+    b = replace(
+        b,
+        scene=torch.tensor([2, 2]),
+        agent_keys=torch.arange(12).view(2, 6) + 100,
+        lanes=b.lanes._replace(keys=torch.arange(12).view(2, 6) + 100),
+    )
+    both = AgentSamples.concatenate([a, b])
+    assert both.scene.tolist() == [0, 0, 1, 2, 2]
+    assert both.agent_keys.shape == (5, 6) and (both.agent_keys[:3, 3:] == -1).all()
+    assert (both.lanes.keys[:3, 4:] == -1).all()
+    assert both.select(torch.tensor([4])).agent_keys.tolist() == [list(range(106, 112))]
+    with pytest.raises(ValueError, match="every part or none"):
+        AgentSamples.concatenate([a, samples(2, 2, lanes=4)])
 
 
 def test_long_tail_attributes() -> None:

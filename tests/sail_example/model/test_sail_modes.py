@@ -4,11 +4,13 @@ evaluation reads, and nothing else in the SAIL step can fight it."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import pytest
 import torch
 
 from examples.sail.data.samples import AgentSamples
+from examples.sail.data.scenes import SceneBatch, Scenes
 from examples.sail.model.losses import best_mode, task_loss
 from examples.sail.model.predictor import SAILConfig, SAILPredictor
 from examples.sail.report.evaluate import predict
@@ -78,19 +80,18 @@ def test_the_mode_visible_in_the_history_is_ranked_first(sail: bool) -> None:
     assert cross_entropy < 0.15 * math.log(3)
 
 
-def _batch(n: int = 4) -> dict[str, torch.Tensor]:
-    samples = fork(n, seed=2)
-    return {
-        "history": samples.history,
-        "history_valid": samples.history_valid,
-        "neighbours": torch.randn(n, 3, HISTORY, 2),
-        "neighbours_valid": torch.ones(n, 3, HISTORY, dtype=torch.bool),
-    }
+def _batch(n: int = 4) -> SceneBatch:
+    samples = replace(
+        fork(n, seed=2),
+        neighbours=torch.randn(n, 3, HISTORY + FUTURE, 2),
+        neighbours_valid=torch.ones(n, 3, HISTORY + FUTURE, dtype=torch.bool),
+    )
+    return Scenes.from_samples(samples).batch()
 
 
 def test_the_classification_trains_the_mode_scorer_only() -> None:
     model = SAILPredictor(SAILConfig(num_modes=4))
-    out = model(**_batch())
+    out = model(_batch())
     task_loss(out, fork(4, seed=2).future)["cls"].backward()
     scorer = {id(p) for p in model.mode_scorer.parameters()}
     for name, parameter in model.named_parameters():
@@ -105,10 +106,10 @@ def test_the_classification_trains_the_mode_scorer_only() -> None:
 def test_mode_inputs_give_the_logits_of_the_forward_pass() -> None:
     model = SAILPredictor(SAILConfig(num_modes=4)).eval()
     batch = _batch()
-    inputs = model.mode_inputs(**batch)
+    inputs = model.mode_inputs(batch)
     assert not any(part.requires_grad for part in inputs)
     assert inputs.loc.shape == (4, 4, FUTURE, 2) and inputs.modes.shape == (4, 4, 32)
-    torch.testing.assert_close(model.mode_scorer(inputs), model(**batch).logits)
+    torch.testing.assert_close(model.mode_scorer(inputs), model(batch).logits)
 
 
 def test_the_refit_changes_the_mode_scorer_only_and_lowers_its_loss() -> None:
