@@ -2,8 +2,10 @@
 
 Run: ``bash scripts/bench.sh`` (or ``python benchmarks/bench_sail_inference.py``). The scene is
 nuScenes-shaped: 12 vehicles, each predicted with the other 11 as neighbours (2 s of history at
-2 Hz, 5 steps), 64 lane nodes around each, K = 25 modes over 12 future steps (6 s), D = 32 —
-the paper's nuScenes model. ``SAILPredictor.predict`` runs in eval mode without gradients.
+2 Hz, 5 steps), the same 64 lane nodes around each, K = 25 modes over 12 future steps (6 s),
+D = 32 — the paper's nuScenes model. Its agents and lane nodes are encoded once for the scene
+(`data.scenes.Scenes`, built once before the timing, as a data pipeline would);
+``SAILPredictor.predict`` runs in eval mode without gradients.
 
 Two lines (medians of ``--repeats`` alternating runs after warm-up, torch on ``--threads``):
 
@@ -24,8 +26,8 @@ from _timing import interleaved_medians, report
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
-from examples.sail.data.samples import AgentSamples
-from examples.sail.model.predictor import LaneGraph, SAILConfig, SAILPredictor
+from examples.sail.data.samples import AgentSamples, LaneGraph
+from examples.sail.model.predictor import SAILConfig, SAILPredictor
 from examples.sail.training.trainer import TrainConfig, Trainer, prepare
 
 AGENTS, HISTORY, FUTURE, LANE_NODES, DT = 12, 5, 12, 64, 0.5
@@ -58,7 +60,10 @@ def scene(seed: int) -> AgentSamples:
         nodes.contiguous(),
         chain.expand(AGENTS, -1, -1).contiguous(),
         torch.ones(AGENTS, LANE_NODES, dtype=torch.bool),
+        torch.arange(LANE_NODES).expand(AGENTS, -1).contiguous(),  # the same nodes for all
     )
+    ids = torch.arange(AGENTS)
+    keys = torch.stack([torch.cat([ids[i : i + 1], ids[:i], ids[i + 1 :]]) for i in ids])
     ones = torch.ones
     return AgentSamples(
         track[:, :HISTORY],
@@ -72,6 +77,8 @@ def scene(seed: int) -> AgentSamples:
         DT,
         tuple(f"agent-{i}" for i in range(AGENTS)),
         lanes,
+        scene=torch.zeros(AGENTS, dtype=torch.long),
+        agent_keys=keys,
     )
 
 
@@ -84,7 +91,8 @@ def main() -> None:
     samples = scene(0)
     model_config = SAILConfig(num_modes=25, history_steps=HISTORY, future_steps=FUTURE)
     config = TrainConfig(epochs=2, queue_size=4096, model=model_config)
-    trainer = Trainer(config, prepare(samples))
+    data = prepare(samples)
+    trainer = Trainer(config, data)
     for _ in range(4096 // AGENTS + 1):  # fill the AMCL queue and the EFC bank
         trainer.objective.amcl.queue.enqueue(
             torch.randn(AGENTS, model_config.dim), torch.arange(AGENTS)
@@ -94,15 +102,15 @@ def main() -> None:
     bare.load_state_dict(trainer.model.state_dict())
     for model in (bare, trainer.model):
         model.eval()
-    neighbours, neighbours_valid = samples.observed_neighbours
-    inputs = (samples.history, samples.history_valid, neighbours, neighbours_valid, samples.lanes)
-    assert torch.equal(bare.predict(*inputs)[0], trainer.model.predict(*inputs)[0])
+    batch = data.scenes.batch()
+    assert batch.agents.shape[0] == AGENTS and batch.lanes.nodes == LANE_NODES
+    assert torch.equal(bare.predict(batch)[0], trainer.model.predict(batch)[0])
 
     def predict_bare() -> object:
-        return bare.predict(*inputs)
+        return bare.predict(batch)
 
     def predict_attached() -> object:
-        return trainer.model.predict(*inputs)
+        return trainer.model.predict(batch)
 
     ours, attached = interleaved_medians(predict_bare, predict_attached, repeats=args.repeats)
     name = f"SAIL inference, 12 agents, K=25 ({args.threads} threads)"

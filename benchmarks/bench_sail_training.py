@@ -1,19 +1,22 @@
-"""Training throughput of the reference SAIL predictor, in samples per second.
+"""Training throughput of the reference SAIL predictor, in samples (target windows) per second.
 
 Run: ``bash scripts/bench.sh`` (or ``python benchmarks/bench_sail_training.py``). The batches
-are ETH/UCY-shaped (the benchmark's configuration): pedestrians observed for 8 steps and
-predicted for 12 at 0.4 s, each with 16 neighbours, K = 20 modes, D = 32, no map. One step is
-what `Trainer.train_epoch` does per batch: the loss terms (for full SAIL: the online pass, the
-augmenter's view, the momentum pass and the online pass over the view, AMCL, FDCL, the
-attribute loss and the policy loss), backward, the optimizer step and the momentum update.
+are ETH/UCY-shaped (the benchmark's configuration): windows of 39 pedestrians seen at some
+step, 9 of them targets (present at all 20 steps, as ETH/UCY's 9.2 targets per window), each
+target keeping its 16 nearest neighbours, observed for 8 steps and predicted for 12 at 0.4 s,
+K = 20 modes, D = 32, no map. Batches keep each window's targets together, as the trainer
+does, so each pedestrian is encoded once per batch. One step is what `Trainer.train_epoch`
+does per batch: the loss terms (for full SAIL: the online pass, the augmenter's view, the
+momentum pass and the online pass over the view, AMCL, FDCL, the attribute loss and the
+policy loss), backward, the optimizer step and the momentum update.
 
 For each batch size, full SAIL (variant ``F``) and the plain predictor (variant ``0``: no
 attribute heads, no augmentation, no contrastive term) are timed alternately, medians of
 ``--repeats`` steps after warm-up; the line prints both throughputs and their ratio (how
 much the long-tail parts cost), and again with FDCL on the momentum key (``fdcl_view="key"``:
 no second online pass). A last line times the second view's pass alone (forward and
-backward) with the first pass's neighbour tokens reused (`SAILPredictor.embed` with
-``context``, what the trainer does) against encoding every neighbour again.
+backward) with the first pass's agent tokens reused (`SAILPredictor.embed` with ``context``,
+what the trainer does) against encoding every agent again.
 """
 
 from __future__ import annotations
@@ -28,38 +31,66 @@ from _timing import interleaved_medians
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
-from examples.sail.data.samples import AgentSamples
+from examples.sail.data.samples import AgentSamples, keep_nearest, to_frame
 from examples.sail.model.predictor import SAILConfig
-from examples.sail.training.trainer import PARTS, TrainConfig, Trainer, prepare
+from examples.sail.training.trainer import PARTS, TrainConfig, Trainer, _Batches, prepare
 
 HISTORY, FUTURE, NEIGHBOURS, MODES, DT = 8, 12, 16, 20, 0.4
+PEOPLE, TARGETS = 39, 9  # per window, as ETH/UCY's
 
 
-def pedestrians(n: int, seed: int) -> AgentSamples:
-    """``n`` walkers at 0.5–2 m/s with gently turning paths, each with 16 neighbours."""
+def pedestrians(windows: int, seed: int) -> AgentSamples:
+    """``windows`` crowds of 39 walkers at 0.5–2 m/s on gently turning paths; 9 are seen at
+    every step (the targets), the others enter or leave during the window. A batch of 32
+    targets then holds about 85 distinct observed pedestrians (the training splits of eth
+    and univ: 88 and 82)."""
     generator = torch.Generator().manual_seed(seed)
     steps = HISTORY + FUTURE
-    speed = 0.5 + 1.5 * torch.rand(n, NEIGHBOURS + 1, 1, generator=generator)
-    turn = 0.05 * torch.randn(n, NEIGHBOURS + 1, 1, generator=generator)
-    heading = turn * torch.arange(steps).float() + 2 * math.pi * torch.rand(
-        n, NEIGHBOURS + 1, 1, generator=generator
-    )
+    shape = (windows, PEOPLE, 1)
+    speed = 0.5 + 1.5 * torch.rand(shape, generator=generator)
+    turn = 0.05 * torch.randn(shape, generator=generator)
+    start_heading = 2 * math.pi * torch.rand(shape, generator=generator)
+    heading = turn * torch.arange(steps).float() + start_heading
     step = DT * speed.unsqueeze(-1) * torch.stack([heading.cos(), heading.sin()], dim=-1)
-    start = 8 * torch.randn(n, NEIGHBOURS + 1, 1, 2, generator=generator)
-    tracks = start + step.cumsum(dim=2)
-    tracks = tracks - tracks[:, :1, HISTORY - 1 : HISTORY]  # the target's current position
-    target, others = tracks[:, 0], tracks[:, 1:]
+    world = 8 * torch.randn(windows, PEOPLE, 1, 2, generator=generator) + step.cumsum(dim=2)
+    enter = torch.randint(0, steps + 2, (windows, PEOPLE, 1), generator=generator)
+    enter = enter.clamp(max=steps - 1)
+    leave = enter + torch.randint(1, steps + 1, (windows, PEOPLE, 1), generator=generator)
+    enter[:, :TARGETS], leave[:, :TARGETS] = 0, steps
+    time = torch.arange(steps)
+    present = (time >= enter) & (time < leave)
+    n = windows * TARGETS
+    target = torch.arange(TARGETS).repeat(windows)  # (N,) each target's person
+    window = torch.arange(windows).repeat_interleave(TARGETS)
+    track = world[window, target]  # (N, 20, 2)
+    origin = track[:, HISTORY - 1]
+    last = track[:, HISTORY - 1] - track[:, HISTORY - 2]
+    frame = torch.atan2(last[:, 1], last[:, 0])
+    others = torch.stack(
+        [torch.cat([torch.arange(t), torch.arange(t + 1, PEOPLE)]) for t in range(TARGETS)]
+    )
+    people = others[target]  # (N, 38) the other persons of each target's window
+    local = to_frame(world[window.unsqueeze(1), people], origin, frame)
+    valid = present[window.unsqueeze(1), people]
+    ones = torch.ones(n, steps, dtype=torch.bool)
+    own = to_frame(track, origin, frame)
+    local, valid, kept = keep_nearest(
+        own, ones, local * valid.unsqueeze(-1), valid, NEIGHBOURS, HISTORY
+    )
+    ids = torch.cat([target.unsqueeze(1), people.gather(1, kept)], dim=1)
     return AgentSamples(
-        history=target[:, :HISTORY],
-        history_valid=torch.ones(n, HISTORY, dtype=torch.bool),
-        future=target[:, HISTORY:],
-        future_valid=torch.ones(n, FUTURE, dtype=torch.bool),
-        neighbours=others,
-        neighbours_valid=torch.ones(n, NEIGHBOURS, steps, dtype=torch.bool),
-        origin=torch.zeros(n, 2),
-        heading=torch.zeros(n),
+        history=own[:, :HISTORY],
+        history_valid=ones[:, :HISTORY],
+        future=own[:, HISTORY:],
+        future_valid=ones[:, HISTORY:],
+        neighbours=local,
+        neighbours_valid=valid,
+        origin=origin,
+        heading=frame,
         dt=DT,
         tokens=tuple(f"walker-{i}" for i in range(n)),
+        scene=window,
+        agent_keys=window.unsqueeze(1) * PEOPLE + ids,
     )
 
 
@@ -79,8 +110,7 @@ def trainer(full: bool, batch_size: int, data: object, fdcl_view: str = "online"
 
 def step(run: Trainer, indices: torch.Tensor) -> None:
     """One training step of `Trainer.train_epoch` on the samples at ``indices``."""
-    batch = run.train.samples.select(indices)
-    loss, _ = run._losses(indices, batch, run.train.attributes.values[indices])
+    loss, _ = run._losses(_Batches(run.train)[indices])
     run.optimizer.zero_grad()
     loss.backward()
     run.optimizer.step()
@@ -98,9 +128,13 @@ def throughputs(
     efc.update(torch.randn(len(data), full.config.model.dim), torch.arange(len(data)))
     efc.recluster()
     generator = torch.Generator().manual_seed(1)
+    batches: list[torch.Tensor] = []
 
     def indices() -> torch.Tensor:
-        return torch.randint(len(data), (batch_size,), generator=generator)
+        """The next batch of an epoch's order: whole windows, as `Trainer.train_epoch`."""
+        if not batches:
+            batches.extend(data.scenes.order(generator).split(batch_size)[:-1])
+        return batches.pop()
 
     ours, baseline = interleaved_medians(
         lambda: step(full, indices()), lambda: step(plain, indices()), repeats=repeats
@@ -112,15 +146,13 @@ def view_pass(data: object, batch_size: int, repeats: int) -> tuple[float, float
     """Seconds of the view's embedding pass (forward and backward), reusing the original's
     surroundings and re-encoding them, timed alternately."""
     run = trainer(True, batch_size, data)
-    batch = run.train.samples.select(torch.arange(batch_size))
-    neighbours, neighbours_valid = batch.observed_neighbours
-    surroundings = (neighbours, neighbours_valid, batch.lanes)
+    batch = run.train.scenes.batch(torch.arange(batch_size))
     history = batch.history + 0.1  # a shifted view
 
     def embed(reuse: bool) -> None:
-        output = run.model(batch.history, batch.history_valid, *surroundings)
+        output = run.model(batch)
         context = output.context if reuse else None
-        view = run.model.embed(history, batch.history_valid, *surroundings, context=context)
+        view = run.model.embed(batch, history, batch.history_valid, context=context)
         view.sum().backward()
 
     return interleaved_medians(lambda: embed(True), lambda: embed(False), repeats=repeats)
@@ -133,7 +165,7 @@ def main() -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    data = prepare(pedestrians(2048, seed=0))
+    data = prepare(pedestrians(2048 // TARGETS + 1, seed=0))
     for batch_size in args.batch_sizes:
         for fdcl_view, label in (("online", "full SAIL"), ("key", "full SAIL, FDCL on the key")):
             full, plain = throughputs(data, batch_size, args.repeats, fdcl_view)
@@ -146,7 +178,7 @@ def main() -> None:
     size = args.batch_sizes[0]
     reused, again = view_pass(data, size, args.repeats)
     print(
-        f"online pass + view pass with backward, batch {size}: neighbour tokens reused "
+        f"online pass + view pass with backward, batch {size}: agent tokens reused "
         f"{1e3 * reused:.1f} ms | encoded again {1e3 * again:.1f} ms | time ratio "
         f"{again / reused:.2f}",
         flush=True,

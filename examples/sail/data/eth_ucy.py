@@ -226,62 +226,72 @@ def read_windows(path: str | Path, first_window: int = 0) -> TrajectoryWindows:
     frames = np.unique(rows[:, 0])
     steps = Counter(np.diff(frames).tolist())
     frame_step = min(steps, key=lambda step: (-steps[step], step)) if steps else 1.0
-    index_of = {frame: i for i, frame in enumerate(frames)}
     people = np.unique(rows[:, 1])
-    person_index = {person: i for i, person in enumerate(people)}
-    # dense (frame, person) grid of positions and presence
-    grid = np.zeros((len(frames), len(people), 2), dtype=np.float32)
-    present = np.zeros((len(frames), len(people)), dtype=bool)
-    for frame, person, x, y in rows:
-        grid[index_of[frame], person_index[person]] = (x, y)
-        present[index_of[frame], person_index[person]] = True
-
     if len(people) and people.max() >= _PEOPLE:
         raise ValueError(f"{path}: pedestrian ids must be below {_PEOPLE}")
+    # dense (frame, person) grid of positions and presence; a repeated row: the last one
+    frame_of, person_of = np.searchsorted(frames, rows[:, 0]), np.searchsorted(people, rows[:, 1])
+    cell = frame_of * len(people) + person_of
+    last = len(cell) - 1 - np.unique(cell[::-1], return_index=True)[1]
+    grid = np.zeros((len(frames), len(people), 2), dtype=np.float32)
+    present = np.zeros((len(frames), len(people)), dtype=bool)
+    grid[frame_of[last], person_of[last]] = rows[last, 2:4]
+    present[frame_of[last], person_of[last]] = True
+
+    # the windows whose 20 frames are all annotated, every frame_step apart
     length = OBSERVED + FUTURE
-    histories, futures, others, others_valid, starts, ids = [], [], [], [], [], []
-    other_ids, windows = [], []
-    window = first_window
-    for start in frames:
-        wanted = start + frame_step * np.arange(length)
-        if not all(frame in index_of for frame in wanted):
-            continue
-        rows_in_window = [index_of[frame] for frame in wanted]
-        window_present = present[rows_in_window]  # (20, P)
+    wanted = frames[:, None] + frame_step * np.arange(length)
+    index = np.minimum(np.searchsorted(frames, wanted), max(len(frames) - 1, 0))
+    complete = (frames[index] == wanted).all(axis=1) if len(frames) else np.zeros(0, bool)
+    blocks = []
+    for start in np.flatnonzero(complete):
+        window_present = present[index[start]]  # (20, P)
         targets = np.flatnonzero(window_present.all(axis=0))
+        if not len(targets):
+            continue
         seen = np.flatnonzero(window_present.any(axis=0))
-        for target in targets:
-            track = grid[rows_in_window, target]
-            neighbours = [p for p in seen if p != target]
-            histories.append(track[:OBSERVED])
-            futures.append(track[OBSERVED:])
-            others.append(grid[rows_in_window][:, neighbours].transpose(1, 0, 2))
-            others_valid.append(window_present[:, neighbours].T)
-            other_ids.append(people[neighbours].astype(np.int64))
-            starts.append(int(start))
-            ids.append(int(people[target]))
-            windows.append(window)
-        if len(targets):
-            window += 1
-    width = max((len(valid) for valid in others_valid), default=0)
-    count = len(histories)
+        # each target's neighbours: everyone else seen, in the order of their ids
+        others = np.broadcast_to(seen, (len(targets), len(seen)))
+        others = others[others != targets[:, None]].reshape(len(targets), len(seen) - 1)
+        tracks = grid[index[start]]  # (20, P, 2)
+        blocks.append(
+            (
+                tracks[:, targets].transpose(1, 0, 2),  # (T, 20, 2)
+                tracks[:, others].transpose(1, 2, 0, 3),  # (T, S - 1, 20, 2)
+                window_present[:, others].transpose(1, 2, 0),  # (T, S - 1, 20)
+                people[others].astype(np.int64),
+                np.full(len(targets), frames[start]),
+                people[targets].astype(np.int64),
+            )
+        )
+    count = sum(len(block[0]) for block in blocks)
+    width = max((block[1].shape[1] for block in blocks), default=0)
+    track = np.zeros((count, length, 2), dtype=np.float32)
     neighbours = np.zeros((count, width, length, 2), dtype=np.float32)
     neighbours_valid = np.zeros((count, width, length), dtype=bool)
     neighbour_id = np.full((count, width), -1, dtype=np.int64)
-    for i, (track, valid) in enumerate(zip(others, others_valid, strict=True)):
-        neighbours[i, : len(valid)] = track
-        neighbours_valid[i, : len(valid)] = valid
-        neighbour_id[i, : len(valid)] = other_ids[i]
+    starts, ids = np.zeros(count, dtype=np.int64), np.zeros(count, dtype=np.int64)
+    windows = np.zeros(count, dtype=np.int64)
+    row = 0
+    for number, (own, other, valid, other_id, start_frame, target_id) in enumerate(blocks):
+        rows_here = slice(row, row + len(own))
+        track[rows_here] = own
+        neighbours[rows_here, : other.shape[1]] = other
+        neighbours_valid[rows_here, : other.shape[1]] = valid
+        neighbour_id[rows_here, : other.shape[1]] = other_id
+        starts[rows_here], ids[rows_here] = start_frame.astype(np.int64), target_id
+        windows[rows_here] = first_window + number
+        row += len(own)
     return TrajectoryWindows(
-        torch.from_numpy(np.array(histories, dtype=np.float32).reshape(count, OBSERVED, 2)),
-        torch.from_numpy(np.array(futures, dtype=np.float32).reshape(count, FUTURE, 2)),
+        torch.from_numpy(track[:, :OBSERVED].copy()),
+        torch.from_numpy(track[:, OBSERVED:].copy()),
         torch.from_numpy(neighbours * neighbours_valid[..., None]),
         torch.from_numpy(neighbours_valid),
-        torch.tensor(starts, dtype=torch.long),
-        torch.tensor(ids, dtype=torch.long),
+        torch.from_numpy(starts),
+        torch.from_numpy(ids),
         (path.name,) * count,
         torch.from_numpy(neighbour_id),
-        torch.tensor(windows, dtype=torch.long),
+        torch.from_numpy(windows),
     )
 
 

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -144,3 +146,84 @@ def test_the_shared_eth_test_split_loads() -> None:
     windows = EthUcySource(SHARED, "eth", "test").windows()
     assert len(windows) > 100
     assert torch.isfinite(windows.history).all() and torch.isfinite(windows.future).all()
+
+
+def _literal_windows(path: Path) -> list[tuple]:
+    """Every target window of a file, one at a time: (start frame, target id, its 20
+    positions, then per neighbour in id order: its id, 20 positions and 20 flags)."""
+    rows = np.loadtxt(path, ndmin=2)
+    frames = sorted(set(rows[:, 0].tolist()))
+    gaps = [b - a for a, b in itertools.pairwise(frames)]
+    step = min(set(gaps), key=lambda gap: (-gaps.count(gap), gap)) if gaps else 1.0
+    where: dict[tuple[float, float], tuple[float, float]] = {}
+    for frame, person, x, y in rows:
+        where[(frame, person)] = (x, y)  # a repeated row: the last one
+    people = sorted(set(rows[:, 1].tolist()))
+    out = []
+    for start in frames:
+        wanted = [start + step * k for k in range(OBSERVED + FUTURE)]
+        if not all(frame in frames for frame in wanted):
+            continue
+        for target in people:
+            if not all((frame, target) in where for frame in wanted):
+                continue
+            others = []
+            for other in people:
+                flags = [(frame, other) in where for frame in wanted]
+                if other != target and any(flags):
+                    track = [where.get((frame, other), (0.0, 0.0)) for frame in wanted]
+                    others.append((int(other), track, flags))
+            out.append((int(start), int(target), [where[(f, target)] for f in wanted], others))
+    return out
+
+
+def _as_literal(windows) -> list[tuple]:
+    out = []
+    for i in range(len(windows)):
+        track = torch.cat([windows.history[i], windows.future[i]]).tolist()
+        others = []
+        for slot in range(windows.neighbours.shape[1]):
+            if windows.neighbour_id[i, slot] >= 0:
+                others.append(
+                    (
+                        int(windows.neighbour_id[i, slot]),
+                        windows.neighbours[i, slot].tolist(),
+                        windows.neighbours_valid[i, slot].tolist(),
+                    )
+                )
+        out.append((int(windows.start_frame[i]), int(windows.agent_id[i]), track, others))
+    return out
+
+
+def test_windows_equal_a_literal_reading_with_gaps_and_repeated_rows(tmp_path: Path) -> None:
+    path = write_fixture(tmp_path / "eth" / "test")
+    lines = path.read_text().splitlines()
+    lines = [line for line in lines if not line.startswith("240\t")]  # a missing frame
+    lines += ["55\t1.0\t9.0\t9.0", "30\t2.0\t7.0\t7.0"]  # off-grid frame, repeated row
+    path.write_text("\n".join(lines) + "\n")
+    windows = read_windows(path)
+    expected = _literal_windows(path)
+    got = _as_literal(windows)
+    assert len(got) == len(expected) > 0
+    for mine, literal in zip(sorted(got), sorted(expected), strict=True):
+        assert mine[:2] == literal[:2]
+        torch.testing.assert_close(torch.tensor(mine[2]), torch.tensor(literal[2]).float())
+        assert [other[0] for other in mine[3]] == [other[0] for other in literal[3]]
+        for (_, track, flags), (_, literal_track, literal_flags) in zip(
+            mine[3], literal[3], strict=True
+        ):
+            assert flags == literal_flags
+            torch.testing.assert_close(torch.tensor(track), torch.tensor(literal_track).float())
+
+
+@pytest.mark.skipif(
+    not SHARED.is_dir(), reason="the shared ETH/UCY copy is not next to the checkout"
+)
+def test_windows_of_a_real_file_equal_the_literal_reading() -> None:
+    path = SHARED / "hotel" / "val" / "crowds_zara01_val.txt"
+    got, expected = sorted(_as_literal(read_windows(path))), sorted(_literal_windows(path))
+    assert len(got) == len(expected) > 100
+    for mine, literal in zip(got, expected, strict=True):
+        assert mine[:2] == literal[:2]
+        assert [other[0] for other in mine[3]] == [other[0] for other in literal[3]]
+        torch.testing.assert_close(torch.tensor(mine[2]), torch.tensor(literal[2]).float())
