@@ -27,6 +27,8 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from longtail_contrast.checks import check_count
+
 from .samples import AgentSamples, LaneGraph
 
 __all__ = ["LaneBatch", "SceneBatch", "Scenes"]
@@ -307,16 +309,39 @@ class Scenes:
         scene = torch.arange(n, device=device) if samples.scene is None else samples.scene
         return cls(own, own_valid, index[:, 0], neighbours, neighbour_pose, scene, lanes)
 
-    def order(self, generator: torch.Generator | None = None) -> Tensor:
-        """``(N,)`` every sample, the samples of a scene next to each other: scenes in a
-        random order drawn from ``generator`` (in the order of their ids without one),
-        samples within a scene in their order. Batches cut from it share their scenes'
-        agents, so each agent is encoded once per batch rather than once per target."""
-        ids, inverse = torch.unique(self.scene, return_inverse=True)
-        rank = torch.arange(ids.shape[0], device=self.scene.device)
-        if generator is not None:
-            rank = torch.randperm(ids.shape[0], generator=generator).to(self.scene.device)
-        return torch.sort(rank[inverse], stable=True).indices
+    def order(
+        self, generator: torch.Generator | None = None, *, scene_targets: int | None = None
+    ) -> Tensor:
+        """``(N,)`` every sample once, the samples of a scene in runs of at most
+        ``scene_targets`` (``None``: the whole scene), so that a batch cut from the order
+        encodes each run's agents once.
+
+        Without ``generator``: the scenes in the order of their ids, each whole, samples in
+        their order (for inference). With it: a random order of the samples within each
+        scene, cut into runs, and the runs in a random order (for an epoch): a batch then
+        holds several scenes instead of one or two crowded ones.
+        """
+        if scene_targets is not None:
+            scene_targets = check_count("scene_targets", scene_targets)
+        inverse = torch.unique(self.scene, return_inverse=True)[1]
+        device = self.scene.device
+        if generator is None:
+            return torch.sort(inverse, stable=True).indices
+        shuffled = torch.randperm(len(self), generator=generator).to(device)
+        grouped = shuffled[torch.sort(inverse[shuffled], stable=True).indices]
+        scene = inverse[grouped]
+        if scene_targets is None:
+            run = scene
+        else:  # the position of each sample within its scene, then its run
+            starts = torch.ones_like(scene, dtype=torch.bool)
+            starts[1:] = scene[1:] != scene[:-1]
+            steps = torch.arange(len(scene), device=device)
+            first = torch.cummax(torch.where(starts, steps, 0), dim=0).values
+            within = (steps - first) // scene_targets
+            run = torch.unique(scene * len(scene) + within, return_inverse=True)[1]
+        count = int(run.max()) + 1 if len(run) else 0
+        rank = torch.randperm(count, generator=generator).to(device)
+        return grouped[torch.sort(rank[run], stable=True).indices]
 
     def batch(self, indices: Tensor | None = None) -> SceneBatch:
         """The `SceneBatch` of the samples at ``indices`` (``(B,)`` int64; all by default):

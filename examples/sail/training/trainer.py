@@ -71,7 +71,9 @@ class TrainConfig:
     ``False`` is one ablation of the paper's Table 8. ``max_simplify`` and ``max_shift`` (m)
     scale the augmenter to the agents: the vehicle defaults, and 0.2 / 0.3 for pedestrians.
     ``workers`` does not change the results. ``samples_per_epoch`` caps an epoch to a fresh
-    random subset of that many samples (``None``: all of them), to fit a CPU budget.
+    random subset of that many samples (``None``: all of them), to fit a CPU budget. A batch
+    holds a scene's targets in runs of at most ``scene_targets`` (``None``: whole scenes),
+    each run's agents encoded once (`data.scenes.Scenes.order`).
     ``mode_refit_epochs`` passes of L_cls alone fit the mode scorer on the final predictor's
     modes after the last epoch (0: the scorer keeps what joint training gave it). They cost a
     forward pass over the training samples, whose scorer inputs are held in memory
@@ -106,6 +108,7 @@ class TrainConfig:
     fdcl: bool = True
     workers: int = 0
     samples_per_epoch: int | None = None
+    scene_targets: int | None = 4
     mode_refit_epochs: int = 16
     mode_refit_batch_size: int = 512
     fdcl_during_warmup: bool = False
@@ -264,8 +267,9 @@ class Trainer:
         self.model.train()
         self.objective.train()
         self.augmenter.train()
-        # whole scenes in a random order: a batch encodes each of its scenes' agents once
-        order = self.train.scenes.order(self.generator)[: config.samples_per_epoch]
+        # runs of a scene's targets in a random order: a batch encodes each run's agents once
+        order = self.train.scenes.order(self.generator, scene_targets=config.scene_targets)
+        order = order[: config.samples_per_epoch]
         batches = list(order.split(config.batch_size))
         loader = DataLoader(
             _Batches(self.train),

@@ -192,17 +192,47 @@ def test_batches_hold_only_the_agents_their_targets_see(tmp_path: Path) -> None:
                 assert torch.equal(batch.agents[local], scenes.agents[agent])
 
 
-def test_order_keeps_each_scene_together(tmp_path: Path) -> None:
+def _runs(scene: torch.Tensor) -> list[tuple[int, int]]:
+    """``(scene, length)`` of each run of equal consecutive entries."""
+    runs: list[tuple[int, int]] = []
+    for value in scene.tolist():
+        if runs and runs[-1][0] == value:
+            runs[-1] = (value, runs[-1][1] + 1)
+        else:
+            runs.append((value, 1))
+    return runs
+
+
+@pytest.mark.parametrize("scene_targets", [None, 1, 2, 4])
+def test_order_keeps_a_scenes_targets_in_runs(tmp_path: Path, scene_targets: int | None) -> None:
     samples = crowd(tmp_path)
     scenes = Scenes.from_samples(samples)
     assert torch.equal(scenes.order(), torch.arange(len(samples)))  # already by scene
-    shuffled = scenes.order(torch.Generator().manual_seed(3))
+    shuffled = scenes.order(torch.Generator().manual_seed(3), scene_targets=scene_targets)
     assert sorted(shuffled.tolist()) == list(range(len(samples)))
-    runs = samples.scene[shuffled]
-    changes = int((runs[1:] != runs[:-1]).sum())
-    assert changes == len(torch.unique(samples.scene)) - 1  # one run per scene
-    again = scenes.order(torch.Generator().manual_seed(3))
+    sizes = torch.bincount(samples.scene)
+    runs = _runs(samples.scene[shuffled])
+    limit = scene_targets or int(sizes.max())
+    # a scene's targets stay together in runs of the limit: at most ceil(size / limit)
+    # stretches per scene (two of its runs may also meet by chance, making fewer)
+    for scene, size in enumerate(sizes.tolist()):
+        lengths = [length for value, length in runs if value == scene]
+        assert sum(lengths) == size and len(lengths) <= -(-size // limit)
+    if scene_targets is None:
+        assert len(runs) == len(sizes)  # whole scenes
+    else:  # the runs are cut: many more stretches than scenes
+        assert len(runs) > len(sizes)
+    again = scenes.order(torch.Generator().manual_seed(3), scene_targets=scene_targets)
     assert torch.equal(shuffled, again)
+    other = scenes.order(torch.Generator().manual_seed(4), scene_targets=scene_targets)
+    assert not torch.equal(shuffled, other)
+
+
+def test_order_refuses_a_bad_run_length(tmp_path: Path) -> None:
+    scenes = Scenes.from_samples(crowd(tmp_path))
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises((TypeError, ValueError), match="scene_targets"):
+            scenes.order(torch.Generator().manual_seed(0), scene_targets=bad)
 
 
 def _lane_samples() -> AgentSamples:
