@@ -1,14 +1,15 @@
 r"""The predictor's input: every agent of a scene encoded once, in its own frame (HiVT's way).
 
 `AgentSamples` holds each target with its surroundings in the target's frame, so a window's
-agents appear once per target beside them (about 17 tracks per target on ETH/UCY, 9.2
-targets per window). `Scenes` finds each agent and each lane node once (by
-`AgentSamples.agent_keys` and `LaneGraph.keys`), puts the agent's observed track in its own
-frame (origin at its last observed position, $+x$ along its heading) and keeps, per target
-token, only the pose of that agent or node in the target's frame. The predictor then encodes
-each agent and lane node once per batch, and every target reads them through these relative
-poses, which are invariant to rotations and translations of the world: a target's prediction
-does not depend on which window-mate's frame an agent's track was read in.
+agents appear once per target beside them (up to 1 + 16 tracks per target). `Scenes` finds
+each agent and each lane node once (by `AgentSamples.agent_keys` and `LaneGraph.keys`), puts
+each agent's observed track in its own frame (origin at its last observed position, $+x$
+along its heading) and keeps, per target token, only the pose of that agent or node in the
+target's frame (and, for an agent, its last step in that frame: how it moves relative to the
+target, as HiVT's edge features). The predictor then encodes each agent and lane node once
+per batch, and every target reads them through these relative poses, which are invariant to
+rotations and translations of the world: a target's prediction does not depend on which
+window-mate's frame an agent's track was read in.
 
 The agent heading: a target's is its sample's (`AgentSamples.heading`); any other agent's is
 the direction of its last observed step when both ends are valid and it is longer than
@@ -76,8 +77,9 @@ class SceneBatch(NamedTuple):
     neighbours : Tensor
         ``(N, A)`` int64 the agents each target attends to, -1 = none.
     pose : Tensor
-        ``(N, A, 4)`` each neighbour's pose in the target's frame: its origin ``(x, y)``
-        and its heading ``(cos, sin)``.
+        ``(N, A, 6)`` each neighbour in the target's frame: its origin ``(x, y)``, its
+        heading ``(cos, sin)`` and its last observed step ``(dx, dy)`` (zero unless both of
+        its ends are valid).
     lanes : LaneBatch or None
         The lane nodes; ``None`` without a map.
     """
@@ -228,7 +230,8 @@ class Scenes:
         ``(N, A)`` int64 the agent of each neighbour slot, -1 where the slot is empty or
         the neighbour was never observed.
     pose : Tensor
-        ``(N, A, 4)`` each neighbour's pose in its target's frame.
+        ``(N, A, 6)`` each neighbour's origin, heading and last step in its target's frame
+        (`SceneBatch.pose`).
     scene : Tensor
         ``(N,)`` int64 the scene of each sample (`AgentSamples.scene`; without it, its
         index).
@@ -302,7 +305,7 @@ class Scenes:
         world[is_target] = target_heading[row[is_target]]
         agent_heading = world[index[:, 1:].clamp(min=0)] - target_heading.unsqueeze(1)
         heading_vector = torch.stack([torch.cos(agent_heading), torch.sin(agent_heading)], -1)
-        neighbour_pose = torch.cat([slot_pose[..., :2], heading_vector], dim=-1)
+        neighbour_pose = torch.cat([slot_pose[..., :2], heading_vector, step], dim=-1)
         neighbours = index[:, 1:]
         neighbour_pose = neighbour_pose * (neighbours >= 0).unsqueeze(-1)
         lanes = None if samples.lanes is None else _Lanes.from_graph(samples.lanes)

@@ -157,9 +157,10 @@ class SceneInteractor(nn.Module):
     r"""$F_{context} = \mathrm{MHA}(H_{mode}, [F_a, F_m] + F_p, [F_a, F_m] + F_p)$.
 
     $H_{mode} = Q + \phi(F_{target})$ with $K$ learned queries $Q \in \mathbb{R}^{K \times D}$,
-    $F_p = \mathrm{MLP}(x, y, \cos, \sin)$ of each token's pose in the target's frame: its
-    position (for an agent, its last valid observed position) and its heading (an agent's
-    own frame, a lane node's direction), since each token was encoded in its own frame. The
+    $F_p = \mathrm{MLP}(x, y, \cos, \sin, \Delta x, \Delta y)$ of each token's pose in the
+    target's frame: its position (for an agent, its last valid observed position), its heading
+    (an agent's own frame, a lane node's direction) and its last step (zero for a lane node),
+    since each token was encoded in its own frame. The
     attention is followed by a residual, LayerNorm and a feed-forward block. The keys carry
     no index information, so the result is invariant to the order of the neighbours and
     lanes.
@@ -170,14 +171,14 @@ class SceneInteractor(nn.Module):
         self.queries = nn.Parameter(torch.empty(modes, dim))
         nn.init.normal_(self.queries, std=1.0)
         self.query_proj = mlp(dim, dim, dim)
-        self.pose = mlp(4, dim, dim)
+        self.pose = mlp(6, dim, dim)
         self.attention = Attention(dim, heads, dropout)
         self.norm1 = nn.LayerNorm(dim)
         self.ffn = mlp(dim, 4 * dim, dim)
         self.norm2 = nn.LayerNorm(dim)
 
     def forward(self, target: Tensor, tokens: Tensor, pose: Tensor, valid: Tensor) -> Tensor:
-        """``target (N, D)``, ``tokens (N, S, D)``, ``pose (N, S, 4)``, ``valid (N, S)`` bool
+        """``target (N, D)``, ``tokens (N, S, D)``, ``pose (N, S, 6)``, ``valid (N, S)`` bool
         (token 0, the target, must be valid) → ``(N, K, D)``."""
         queries = self.queries.unsqueeze(0) + self.query_proj(target).unsqueeze(1)
         keys = tokens + self.pose(pose)

@@ -12,8 +12,9 @@ Every output is in each target's frame (origin at its current position, heading 
    ``gat_layers``-layer graph attention network along the lanes, $F_m$.
 3. `SceneInteractor`, per target: $K$ modal queries $H_{mode}$ (learned queries plus a
    projection of $F_{target}$) attend over $[F_a, F_m] + F_p$ with ``heads``-head attention,
-   where $F_p$ is an MLP of each token's pose in the target's frame (position and heading:
-   invariant to rotations and translations of the scene) → $F_{context}$ ``(N, K, D)``.
+   where $F_p$ is an MLP of each token's pose in the target's frame (position, heading and,
+   for an agent, its last step: invariant to rotations and translations of the scene) →
+   $F_{context}$ ``(N, K, D)``.
 4. `longtail_contrast.AttributeHeads` → $F_{fused}$ (or $F_{fused} = F_{context}$).
 5. GRU decoder: $h_0 = F_{fused, k}$, inputs the learnable step queries $z_t$,
    $h_t = \mathrm{GRU}(h_{t-1}, z_t)$; $\phi_{MLP}(h_t, h_0)$ → Laplace location and scale per
@@ -104,7 +105,8 @@ class SceneContext(NamedTuple):
     tokens : Tensor
         ``(N, S, D)`` features $F_{neighbors}$ and $F_m$.
     pose : Tensor
-        ``(N, S, 4)`` their poses in the target's frame (for $F_p$).
+        ``(N, S, 6)`` their poses in the target's frame (for $F_p$): position, heading and
+        last step.
     valid : Tensor
         ``(N, S)`` bool.
     """
@@ -161,7 +163,7 @@ class SAILPredictor(nn.Module):
     >>> agents = torch.randn(5, 8, 2)  # five agents, each in its own frame
     >>> batch = SceneBatch(
     ...     agents, torch.ones(5, 8, dtype=torch.bool), torch.tensor([0, 1]),
-    ...     torch.tensor([[1, 2, 3], [0, 4, -1]]), torch.randn(2, 3, 4),
+    ...     torch.tensor([[1, 2, 3], [0, 4, -1]]), torch.randn(2, 3, 6),
     ... )
     >>> out = model(batch)
     >>> out.loc.shape, out.logits.shape
@@ -259,13 +261,11 @@ class SAILPredictor(nn.Module):
             if not isinstance(context, SceneContext) or context.tokens.shape[0] != n:
                 raise ValueError(f"context must be the SceneContext of these {n} targets")
             target = self.encoder(history, history_valid)
-        own = last_valid(history, history_valid)
-        heading = torch.tensor([1.0, 0.0], dtype=own.dtype, device=own.device).expand(n, 2)
-        always = torch.ones(n, 1, dtype=torch.bool, device=own.device)  # the target token
+        always = torch.ones(n, 1, dtype=torch.bool, device=history.device)  # the target token
         context_out = self.interactor(
             target,
             torch.cat([target.unsqueeze(1), context.tokens], 1),
-            torch.cat([torch.cat([own, heading], -1).unsqueeze(1), context.pose], 1),
+            torch.cat([_own_pose(history, history_valid).unsqueeze(1), context.pose], 1),
             torch.cat([always, context.valid], 1),
         )  # F_context (N, K, D)
 
@@ -288,7 +288,7 @@ class SAILPredictor(nn.Module):
         if lanes is not None and lanes.tokens.shape[1] > 0:
             node_tokens = self.lane_encoder(lanes)
             tokens.append(node_tokens[lanes.tokens.clamp(min=0)])
-            pose.append(lanes.pose)
+            pose.append(F.pad(lanes.pose, (0, 2)))  # a lane node does not move: step (0, 0)
             valid.append(lanes.tokens >= 0)
         return SceneContext(torch.cat(tokens, 1), torch.cat(pose, 1), torch.cat(valid, 1))
 
@@ -335,9 +335,9 @@ class SAILPredictor(nn.Module):
         )
         n = _check_index("batch.targets", batch.targets, 1, agents.shape[0], 0)
         width = _check_index("batch.neighbours", batch.neighbours, 2, agents.shape[0], -1, n)
-        check_features("batch.pose", batch.pose, f"({n}, {width}, 4)", 3)
-        if tuple(batch.pose.shape) != (n, width, 4):
-            raise ValueError(f"batch.pose must be ({n}, {width}, 4), got {describe(batch.pose)}")
+        check_features("batch.pose", batch.pose, f"({n}, {width}, 6)", 3)
+        if tuple(batch.pose.shape) != (n, width, 6):
+            raise ValueError(f"batch.pose must be ({n}, {width}, 6), got {describe(batch.pose)}")
         if batch.lanes is not None:
             self._check_lanes(batch.lanes, n)
 
@@ -373,6 +373,16 @@ class SAILPredictor(nn.Module):
         if tuple(history.shape) != (n, steps, 2):
             raise ValueError(f"history must be ({n}, {steps}, 2), got {tuple(history.shape)}")
         return history, check_valid("history_valid", history_valid, (n, steps), history.device)
+
+
+def _own_pose(history: Tensor, history_valid: Tensor) -> Tensor:
+    """``(N, 6)`` a target's token pose in its own frame: its last valid observed position,
+    heading ``(1, 0)`` and its last step (zero unless both of its ends are valid)."""
+    n = history.shape[0]
+    heading = torch.tensor([1.0, 0.0], dtype=history.dtype, device=history.device).expand(n, 2)
+    both = (history_valid[:, -1] & history_valid[:, -2]).unsqueeze(-1)
+    step = torch.where(both, history[:, -1] - history[:, -2], 0.0)
+    return torch.cat([last_valid(history, history_valid), heading, step], dim=-1)
 
 
 def _check_index(

@@ -61,8 +61,9 @@ def _rotate(points: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
 
 
 def test_each_agent_once_exactly_as_read_from_the_world(tmp_path: Path) -> None:
-    """Every distinct agent's own-frame track and every neighbour's pose, re-derived in
-    float64 from world coordinates with a loop over targets and slots."""
+    """Every distinct agent's own-frame track and every neighbour's pose (origin, heading and
+    last step in the target's frame), re-derived in float64 from world coordinates with a
+    loop over targets and slots."""
     samples = crowd(tmp_path)
     scenes = Scenes.from_samples(samples)
     keys = samples.agent_keys
@@ -108,7 +109,15 @@ def test_each_agent_once_exactly_as_read_from_the_world(tmp_path: Path) -> None:
             target_heading = samples.heading[i].double()
             position = _rotate(origin - samples.origin[i].double(), target_heading)
             relative = heading - target_heading
-            expected = torch.cat([position, torch.stack([relative.cos(), relative.sin()])])
+            both = last > 0 and bool(valid[last - 1])
+            step = _rotate(track[last] - track[last - 1], target_heading) if both else None
+            expected = torch.cat(
+                [
+                    position,
+                    torch.stack([relative.cos(), relative.sin()]),
+                    torch.zeros(2, dtype=torch.float64) if step is None else step,
+                ]
+            )
             torch.testing.assert_close(
                 scenes.pose[i, slot - 1].double(), expected, atol=2e-4, rtol=0
             )

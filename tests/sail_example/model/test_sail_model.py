@@ -245,7 +245,7 @@ def test_short_training_run_fits_straight_lines() -> None:
         torch.ones(n, 8, dtype=torch.bool),
         torch.arange(n),
         torch.zeros(n, 0, dtype=torch.long),
-        torch.zeros(n, 0, 4),
+        torch.zeros(n, 0, 6),
     )
 
     model = SAILPredictor(SAILConfig(num_modes=6))
