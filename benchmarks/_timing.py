@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
 import time
 from collections.abc import Callable
 
@@ -42,3 +44,17 @@ def report(name: str, ours: float, baseline: float, baseline_name: str, bar: str
         f"ratio {ours / baseline:.3f} (bar {bar})",
         flush=True,
     )
+
+
+def cpu_name() -> str:
+    """``lscpu``'s model name, with whether the CPU has AMX (bf16 matrix units)."""
+    try:
+        text = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown CPU"
+    model = next(
+        (line.split(":", 1)[1].strip() for line in text.splitlines() if "Model name" in line),
+        "unknown CPU",
+    )
+    amx = "amx_bf16" in text
+    return f"{model} ({'with' if amx else 'without'} AMX), {os.cpu_count()} cores"

@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 
 import torch
-from _timing import interleaved_medians, report
+from _timing import cpu_name, interleaved_medians, report
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
@@ -88,6 +88,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=60)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    print(f"on {cpu_name()}, torch {torch.__version__}", flush=True)
     samples = scene(0)
     model_config = SAILConfig(num_modes=25, history_steps=HISTORY, future_steps=FUTURE)
     config = TrainConfig(epochs=2, queue_size=4096, model=model_config)

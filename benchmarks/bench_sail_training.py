@@ -4,19 +4,22 @@ Run: ``bash scripts/bench.sh`` (or ``python benchmarks/bench_sail_training.py``)
 are ETH/UCY-shaped (the benchmark's configuration): windows of 39 pedestrians seen at some
 step, 9 of them targets (present at all 20 steps, as ETH/UCY's 9.2 targets per window), each
 target keeping its 16 nearest neighbours, observed for 8 steps and predicted for 12 at 0.4 s,
-K = 20 modes, D = 32, no map. Batches keep each window's targets together, as the trainer
-does, so each pedestrian is encoded once per batch. One step is what `Trainer.train_epoch`
-does per batch: the loss terms (for full SAIL: the online pass, the augmenter's view, the
-momentum pass and the online pass over the view, AMCL, FDCL, the attribute loss and the
-policy loss), backward, the optimizer step and the momentum update.
+K = 20 modes, D = 32, no map. Batches hold a window's targets in runs of at most
+`TrainConfig.scene_targets` (4), as the trainer cuts them, each run's pedestrians encoded
+once. One step is what `Trainer.train_epoch` does per batch: the loss terms (for full SAIL:
+the online pass, the augmenter's view, the momentum pass and the online pass over the view,
+AMCL, FDCL, the attribute loss and the policy loss), backward, the optimizer step and the
+momentum update.
 
-For each batch size, full SAIL (variant ``F``) and the plain predictor (variant ``0``: no
-attribute heads, no augmentation, no contrastive term) are timed alternately, medians of
-``--repeats`` steps after warm-up; the line prints both throughputs and their ratio (how
-much the long-tail parts cost), and again with FDCL on the momentum key (``fdcl_view="key"``:
-no second online pass). A last line times the second view's pass alone (forward and
-backward) with the first pass's agent tokens reused (`SAILPredictor.embed` with ``context``,
-what the trainer does) against encoding every agent again.
+For each batch size, full SAIL under bfloat16 autocast and in float32 are timed alternately
+(`TrainConfig.bf16`: worth it only where the CPU has AMX), then full SAIL (variant ``F``) and
+the plain predictor (variant ``0``: no attribute heads, no augmentation, no contrastive
+term), medians of ``--repeats`` steps after warm-up; each line prints both throughputs and
+their time ratio (how much the long-tail parts cost), and again with FDCL on the momentum key
+(``fdcl_view="key"``: no second online pass). A last line times the second view's pass alone
+(forward and backward) with the first pass's agent tokens reused (`SAILPredictor.embed` with
+``context``, what the trainer does) against encoding every agent again. The first line names
+the CPU (`_timing.cpu_name`).
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ import sys
 from pathlib import Path
 
 import torch
-from _timing import interleaved_medians
+from _timing import cpu_name, interleaved_medians
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
@@ -94,10 +97,13 @@ def pedestrians(windows: int, seed: int) -> AgentSamples:
     )
 
 
-def trainer(full: bool, batch_size: int, data: object, fdcl_view: str = "online") -> Trainer:
+def trainer(
+    full: bool, batch_size: int, data: object, fdcl_view: str = "online", bf16: bool = False
+) -> Trainer:
     config = TrainConfig(
         epochs=8,
         batch_size=batch_size,
+        bf16=bf16,
         max_simplify=0.2,
         max_shift=0.3,
         fdcl_view=fdcl_view if full else "online",
@@ -110,7 +116,8 @@ def trainer(full: bool, batch_size: int, data: object, fdcl_view: str = "online"
 
 def step(run: Trainer, indices: torch.Tensor) -> None:
     """One training step of `Trainer.train_epoch` on the samples at ``indices``."""
-    loss, _ = run._losses(_Batches(run.train)[indices])
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=run.config.bf16):
+        loss, _ = run._losses(_Batches(run.train)[indices])
     run.optimizer.zero_grad()
     loss.backward()
     run.optimizer.step()
@@ -118,26 +125,29 @@ def step(run: Trainer, indices: torch.Tensor) -> None:
 
 
 def throughputs(
-    data: object, batch_size: int, repeats: int, fdcl_view: str = "online"
+    data: object, batch_size: int, repeats: int, fdcl_view: str = "online", bf16: bool = False
 ) -> tuple[float, float]:
-    """Samples per second of full SAIL and of the plain predictor, timed alternately."""
-    full = trainer(True, batch_size, data, fdcl_view)
-    plain = trainer(False, batch_size, data)
-    # pseudo-labels for FDCL, as after the warm-up
-    efc = full.objective.efc
-    efc.update(torch.randn(len(data), full.config.model.dim), torch.arange(len(data)))
-    efc.recluster()
+    """Samples per second of full SAIL and of the plain predictor (or, with ``bf16``, of full
+    SAIL under bfloat16 autocast and in float32), timed alternately."""
+    full = trainer(True, batch_size, data, fdcl_view, bf16)
+    baseline = trainer(bf16, batch_size, data, fdcl_view)  # float32 full SAIL, or plain
+    for run in (full, baseline):  # pseudo-labels for FDCL, as after the warm-up
+        if run.config.fdcl:
+            efc = run.objective.efc
+            efc.update(torch.randn(len(data), run.config.model.dim), torch.arange(len(data)))
+            efc.recluster()
     generator = torch.Generator().manual_seed(1)
     batches: list[torch.Tensor] = []
 
     def indices() -> torch.Tensor:
-        """The next batch of an epoch's order: whole windows, as `Trainer.train_epoch`."""
+        """The next batch of an epoch's order, as `Trainer.train_epoch` cuts it."""
         if not batches:
-            batches.extend(data.scenes.order(generator).split(batch_size)[:-1])
+            order = data.scenes.order(generator, scene_targets=full.config.scene_targets)
+            batches.extend(order.split(batch_size)[:-1])
         return batches.pop()
 
     ours, baseline = interleaved_medians(
-        lambda: step(full, indices()), lambda: step(plain, indices()), repeats=repeats
+        lambda: step(full, indices()), lambda: step(baseline, indices()), repeats=repeats
     )
     return batch_size / ours, batch_size / baseline
 
@@ -165,8 +175,16 @@ def main() -> None:
     parser.add_argument("--batch-sizes", type=int, nargs="+", default=[32, 256])
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    print(f"on {cpu_name()}, torch {torch.__version__}", flush=True)
     data = prepare(pedestrians(2048 // TARGETS + 1, seed=0))
     for batch_size in args.batch_sizes:
+        bf16, fp32 = throughputs(data, batch_size, args.repeats, bf16=True)
+        print(
+            f"SAIL training step, batch {batch_size} ({args.threads} threads): full SAIL, bf16 "
+            f"autocast {bf16:.0f} samples/s | float32 {fp32:.0f} samples/s | time ratio "
+            f"{fp32 / bf16:.2f} (below 1: bf16 is slower on this CPU)",
+            flush=True,
+        )
         for fdcl_view, label in (("online", "full SAIL"), ("key", "full SAIL, FDCL on the key")):
             full, plain = throughputs(data, batch_size, args.repeats, fdcl_view)
             print(

@@ -23,12 +23,13 @@ import functools
 import importlib
 import os
 import runpy
-import subprocess
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from _timing import cpu_name
 
 sys.path.insert(0, os.getcwd())  # the checkout whose examples/ the command runs
 
@@ -89,20 +90,6 @@ def _patch() -> None:
                     getattr(other, name, None) is original
                 ):
                     setattr(other, name, wrapped)
-
-
-def cpu_name() -> str:
-    """``lscpu``'s model name, with whether the CPU has AMX (bf16 matrix units)."""
-    try:
-        text = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown CPU"
-    model = next(
-        (line.split(":", 1)[1].strip() for line in text.splitlines() if "Model name" in line),
-        "unknown CPU",
-    )
-    amx = "amx_bf16" in text
-    return f"{model} ({'with' if amx else 'without'} AMX), {os.cpu_count()} cores"
 
 
 def main() -> None:

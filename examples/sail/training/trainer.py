@@ -85,7 +85,10 @@ class TrainConfig:
     ``fdcl_during_warmup``, ``fdcl_view``, ``efc_normalize`` and ``projection_dim`` are the
     options of `LongTailObjective` of the same names (their defaults are the paper's reading);
     with ``fdcl_view="key"`` the step makes no second online pass, and the augmenter's reward
-    is the distance to the momentum embedding of the view.
+    is the distance to the momentum embedding of the view. ``bf16`` runs the loss terms under
+    bfloat16 autocast (backward and the optimiser step outside it): faster only where the
+    CPU has bf16 matrix units (AMX); measure with ``benchmarks/bench_sail_training.py``, which
+    prints both, before choosing it.
     """
 
     epochs: int = 120
@@ -115,6 +118,7 @@ class TrainConfig:
     fdcl_view: str = "online"
     efc_normalize: bool = False
     projection_dim: int | None = None
+    bf16: bool = False
     model: SAILConfig = field(default_factory=SAILConfig)
 
     @classmethod
@@ -281,7 +285,8 @@ class Trainer:
         totals: dict[str, float] = {}
         progress = tqdm(loader, desc=f"epoch {self.epoch + 1}/{config.epochs}", leave=False)
         for step, batch in enumerate(progress):
-            loss, terms = self._losses(batch)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+                loss, terms = self._losses(batch)
             self.optimizer.zero_grad()
             loss.backward()
             self.optimizer.step()
@@ -460,6 +465,11 @@ def build_parser(description: str) -> argparse.ArgumentParser:
         "--efc-normalize", action="store_true", help="EFC clusters L2-normalised embeddings"
     )
     group.add_argument(
+        "--bf16",
+        action="store_true",
+        help="the loss terms under bfloat16 autocast (faster only on CPUs with AMX: measure)",
+    )
+    group.add_argument(
         "--projection-dim",
         type=_count(1),
         default=None,
@@ -493,6 +503,7 @@ def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainCo
         fdcl_view=args.fdcl_view,
         efc_normalize=args.efc_normalize,
         projection_dim=args.projection_dim,
+        bf16=args.bf16,
         model=model_config(args, samples),
         **{part: getattr(args, part) for part in PARTS},
     )

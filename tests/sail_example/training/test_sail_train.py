@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import pytest
@@ -265,3 +266,15 @@ def test_a_run_killed_mid_epoch_resumes_to_the_same_weights_as_one_run_straight_
     for parameter, moments in optimiser.items():
         for name, value in moments.items():
             assert torch.equal(resumed["optimizer"]["state"][parameter][name], value), name
+
+
+def test_bf16_autocast_trains_to_finite_losses(tmp_path: Path) -> None:
+    data = prepare(read_windows(tiny_split(tmp_path / "eth" / "train")).to_samples())
+    default = config()
+    assert not default.bf16  # float32 unless asked
+    # two steps (bf16 is slow on a CPU without AMX)
+    trainer = Trainer(replace(default, bf16=True, samples_per_epoch=32), data)
+    terms = trainer.train_epoch()
+    assert set(terms) == {"task", "attr", "amcl", "fdcl", "policy"}
+    assert all(math.isfinite(value) for value in terms.values())
+    assert all(parameter.dtype == torch.float32 for parameter in trainer.model.parameters())
