@@ -32,7 +32,7 @@ from longtail_contrast.checks import check_count
 
 from .samples import AgentSamples, LaneGraph
 
-__all__ = ["LaneBatch", "SceneBatch", "Scenes"]
+__all__ = ["LaneBatch", "SceneBatch", "Scenes", "last_valid_step", "point_at"]
 
 _MOVING = 1e-6  # metres: a shorter last step gives no heading
 
@@ -113,14 +113,14 @@ def _pose(position: Tensor, direction: Tensor) -> Tensor:
     return torch.cat([position, unit], dim=-1)
 
 
-def _last_valid(valid: Tensor) -> Tensor:
+def last_valid_step(valid: Tensor) -> Tensor:
     """``(..., T)`` bool → ``(...,)`` int64 index of the last True (-1 when none)."""
     steps = torch.arange(valid.shape[-1], device=valid.device)
     return torch.where(valid, steps, -1).amax(dim=-1)
 
 
-def _gather_step(points: Tensor, index: Tensor) -> Tensor:
-    """``points (..., T, 2)`` at ``index (...,)`` (clamped to 0) → ``(..., 2)``."""
+def point_at(points: Tensor, index: Tensor) -> Tensor:
+    """``points (..., T, 2)`` at step ``index (...,)`` (clamped to 0) → ``(..., 2)``."""
     pick = index.clamp(min=0)[..., None, None].expand(*index.shape, 1, 2)
     return points.gather(-2, pick).squeeze(-2)
 
@@ -266,9 +266,9 @@ class Scenes:
         present = observed & (keys >= 0)  # (N, 1 + A)
 
         # each neighbour slot's origin and heading in its target's frame
-        last = _last_valid(tracks_valid)  # (N, A)
-        origin = _gather_step(tracks, last)
-        before = _gather_step(tracks, last - 1)
+        last = last_valid_step(tracks_valid)  # (N, A)
+        origin = point_at(tracks, last)
+        before = point_at(tracks, last - 1)
         both = (last >= 1) & tracks_valid.gather(-1, (last - 1).clamp(min=0)[..., None])[..., 0]
         step = torch.where(both.unsqueeze(-1), origin - before, 0.0)
         moving = torch.linalg.vector_norm(step, dim=-1) > _MOVING

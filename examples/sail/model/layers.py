@@ -9,6 +9,8 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
+from ..data.scenes import last_valid_step, point_at
+
 __all__ = [
     "AgentEncoder",
     "Attention",
@@ -53,10 +55,8 @@ def shared_input_gru(gru: nn.GRU, inputs: Tensor, h0: Tensor) -> Tensor:
 
 def last_valid(points: Tensor, valid: Tensor) -> Tensor:
     """``(..., T, 2)`` → ``(..., 2)``: the position at the last valid step (0 if none)."""
-    steps = torch.arange(valid.shape[-1], device=valid.device)
-    index = torch.where(valid, steps, -1).amax(dim=-1)  # (...,), -1 when nothing is valid
-    picked = points.gather(-2, index.clamp(min=0)[..., None, None].expand(*index.shape, 1, 2))
-    return picked.squeeze(-2) * (index >= 0).unsqueeze(-1).to(points.dtype)
+    index = last_valid_step(valid)
+    return point_at(points, index) * (index >= 0).unsqueeze(-1).to(points.dtype)
 
 
 class Attention(nn.Module):
