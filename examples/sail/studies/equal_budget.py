@@ -19,6 +19,7 @@ from pathlib import Path
 import torch
 
 from ..data.eth_ucy import SCENES
+from .run_cache import last_epoch_kept
 
 __all__ = ["equal_budget_markdown", "run_metrics"]
 
@@ -30,7 +31,7 @@ def run_metrics(path: Path) -> dict[str, float]:
     result = torch.load(path, weights_only=False)
     metrics = {name: float(result[name].mean()) for name in ("ade", "fde", "fde1")}
     metrics["val"] = float(result["val_fde"])
-    metrics["last"] = float(result["epoch"] == result["budget"]["epochs"])
+    metrics["last"] = float(last_epoch_kept(result))
     return metrics
 
 

@@ -70,15 +70,39 @@ MODES = 20
 
 @dataclass(frozen=True)
 class Budget:
-    """What one trained run may spend (the paper: 120 epochs of every window, on a GPU)."""
+    """What one trained run may spend (the paper: 120 epochs of every window, on a GPU).
+
+    The default is the half-pass budget of the first study: 8 epochs of 2,048 windows.
+    ``samples_per_epoch=None`` makes an epoch one pass over the training windows. With a
+    ``patience``, a run stops once ``min_epochs`` are done and the validation minFDE has not
+    improved for ``patience`` epochs (``epochs`` is then the cap). `converged` is the second
+    study's budget.
+    """
 
     epochs: int = 8
-    samples_per_epoch: int = 2048
+    samples_per_epoch: int | None = 2048
     warmup_epochs: int = 2
     recluster_every: int = 2
     val_samples: int = 2000
     max_neighbours: int = 16
     mode_refit_epochs: int = TrainConfig.mode_refit_epochs
+    min_epochs: int = 0
+    patience: int | None = None
+
+    @classmethod
+    def converged(cls, max_epochs: int = 24, min_epochs: int = 5, patience: int = 3) -> Budget:
+        """Epochs of one pass each, at least ``min_epochs`` (5 passes) and on until the
+        validation minFDE has not improved for ``patience`` epochs, at most ``max_epochs``;
+        the warm-up, the re-clustering period and the momentum schedule are the paper's
+        fractions of the cap (10/120, 5/120, all of it)."""
+        return cls(
+            epochs=max_epochs,
+            samples_per_epoch=None,
+            warmup_epochs=max(1, round(max_epochs * 10 / 120)),
+            recluster_every=max(1, round(max_epochs * 5 / 120)),
+            min_epochs=min_epochs,
+            patience=patience,
+        )
 
 
 def variant_config(variant: str, seed: int, budget: Budget) -> TrainConfig:
@@ -166,23 +190,32 @@ def train_variant(
     variant: str, seed: int, train: Prepared, val: Prepared, test: Prepared, budget: Budget
 ) -> dict[str, object]:
     """Train, keep the epoch with the lowest validation minFDE (best of 20, which the mode
-    probabilities do not change), refit its mode scorer, evaluate it on ``test``."""
+    probabilities do not change), refit its mode scorer, evaluate it on ``test``. With a
+    patience, stop early (see `Budget`); the result records the validation curve."""
     start = time.perf_counter()
     trainer = Trainer(variant_config(variant, seed, budget), train)
     best_fde, best_state, best_epoch = math.inf, None, 0
+    curve: list[float] = []
     for _ in range(budget.epochs):
         trainer.train_epoch()
         val_fde = float(sample_errors(trainer.model, val)["fde"].mean())
+        curve.append(val_fde)
         if val_fde < best_fde:
             best_fde, best_epoch = val_fde, trainer.epoch
             best_state = copy.deepcopy(trainer.model.state_dict())
+        if budget.patience is not None and (
+            trainer.epoch >= budget.min_epochs and trainer.epoch - best_epoch >= budget.patience
+        ):
+            break
     trainer.model.load_state_dict(best_state)
     trainer.refit_mode_scorer(budget.mode_refit_epochs)
     return {
         **sample_errors(trainer.model, test),
         "val": sample_errors(trainer.model, val),
         "val_fde": best_fde,
+        "val_curve": curve,
         "epoch": best_epoch,
+        "trained_epochs": trainer.epoch,
         "seconds": time.perf_counter() - start,
         "budget": asdict(budget),
         "log": trainer.log,
@@ -242,6 +275,11 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", default=list(TABLE8), choices=TRAINED)
     parser.add_argument("--epochs", type=int, default=Budget.epochs)
     parser.add_argument("--samples-per-epoch", type=int, default=Budget.samples_per_epoch)
+    parser.add_argument(
+        "--converged",
+        action="store_true",
+        help="the converged budget (Budget.converged): passes until validation stops improving",
+    )
     parser.add_argument("--report", type=Path, default=None, help="write the CSV and tables here")
     parser.add_argument("--report-only", action="store_true", help="train nothing")
     parser.add_argument(
@@ -251,7 +289,11 @@ def main(argv: list[str] | None = None) -> None:
         help="variant 0 of this seed ranks the pooled tails (plain_heldout) and is not compared",
     )
     args = parser.parse_args(argv)
-    budget = Budget(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch)
+    budget = (
+        Budget.converged()
+        if args.converged
+        else Budget(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch)
+    )
     if not args.report_only:
         run(args.root, args.out, args.scenes, args.seeds, budget, tuple(args.variants))
     if args.report is not None:

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import os
-from dataclasses import asdict
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
 import torch
 
-__all__ = ["is_cached", "save_result"]
+__all__ = ["is_cached", "last_epoch_kept", "save_result"]
 
 
 def save_result(result: dict[str, object], path: Path) -> None:
@@ -23,5 +23,16 @@ def save_result(result: dict[str, object], path: Path) -> None:
 
 def is_cached(path: Path, budget: Any) -> bool:
     """Whether ``path`` holds a finished run of this budget (a dataclass; a run of another
-    budget is trained again)."""
-    return path.exists() and torch.load(path, weights_only=False)["budget"] == asdict(budget)
+    budget is trained again). A field the budget gained after the run was cached counts at
+    its default."""
+    if not path.exists():
+        return False
+    saved = torch.load(path, weights_only=False)["budget"]
+    defaults = {field.name: field.default for field in fields(budget)}
+    return {**defaults, **saved} == asdict(budget)
+
+
+def last_epoch_kept(result: dict[str, Any]) -> bool:
+    """Whether a run kept the last epoch it trained (still improving when it stopped)."""
+    trained = result.get("trained_epochs", result["budget"]["epochs"])
+    return int(result["epoch"]) == int(trained)

@@ -30,6 +30,7 @@ from longtail_contrast.attributes import tail_subsets
 from ..data.eth_ucy import SCENES
 from .intervals import paired_change
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
+from .run_cache import last_epoch_kept
 from .selection import choose, selection_markdown, val_changes
 
 __all__ = ["COLUMNS", "eth_ucy_errors", "study_markdown", "study_rows", "write_study"]
@@ -224,7 +225,7 @@ def selected_epochs(
                 if path.exists():
                     result = torch.load(path, weights_only=False)
                     kept.append(int(result["epoch"]))
-                    last += int(result["epoch"]) == int(result["budget"]["epochs"])
+                    last += last_epoch_kept(result)
         if kept:
             counts = ", ".join(f"{e}: {kept.count(e)}" for e in sorted(set(kept)))
             lines.append(f"| {variant} | {len(kept)} | {counts} | {100 * last / len(kept):.0f} % |")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import csv
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +14,7 @@ from _eth_ucy_cache import fake_cache
 from examples.sail.data.samples import AgentSamples
 from examples.sail.studies import eth_ucy_report as eth_report
 from examples.sail.studies import eth_ucy_runs as bench
-from examples.sail.studies.run_cache import is_cached
+from examples.sail.studies.run_cache import is_cached, save_result
 from examples.sail.training.trainer import prepare
 
 pytestmark = pytest.mark.slow
@@ -231,3 +231,43 @@ def test_the_benchmark_trains_caches_reports_and_resumes(tmp_path: Path) -> None
     written = {path: path.stat().st_mtime_ns for path in (out / "hotel").iterdir()}
     bench.main(arguments)  # everything cached: nothing is trained again
     assert {path: path.stat().st_mtime_ns for path in (out / "hotel").iterdir()} == written
+
+
+def test_the_converged_budget_takes_the_papers_fractions_of_the_cap() -> None:
+    budget = bench.Budget.converged(max_epochs=24, min_epochs=5, patience=3)
+    assert budget.samples_per_epoch is None  # an epoch is a pass
+    assert (budget.warmup_epochs, budget.recluster_every) == (2, 1)  # 24 * 10/120, 24 * 5/120
+    assert (budget.epochs, budget.min_epochs, budget.patience) == (24, 5, 3)
+    longer = bench.Budget.converged(max_epochs=120)
+    assert (longer.warmup_epochs, longer.recluster_every) == (10, 5)  # the paper's own
+    config = bench.variant_config("F", 0, budget)
+    assert config.epochs == 24 and config.samples_per_epoch is None  # momentum over the cap
+
+
+def test_a_run_with_a_patience_stops_and_records_its_curve(tmp_path: Path) -> None:
+    data = prepare(windows(64))
+    budget = replace(
+        bench.Budget(epochs=6, samples_per_epoch=32, warmup_epochs=1, recluster_every=1),
+        min_epochs=2,
+        patience=1,
+    )
+    result = bench.train_variant("0", 0, data, data, data, budget)
+    curve, trained = result["val_curve"], result["trained_epochs"]
+    assert len(curve) == trained and 2 <= trained <= 6
+    best = min(range(trained), key=curve.__getitem__) + 1
+    assert result["epoch"] == best and result["val_fde"] == curve[best - 1]
+    if trained < 6:  # it stopped: past the minimum, one epoch without improvement
+        assert trained - best == 1
+    else:  # every epoch checked before the cap (2 to 5) was a new best
+        assert all(curve[e - 1] < min(curve[: e - 1]) for e in range(2, 6))
+
+
+def test_runs_cached_before_the_budget_gained_fields_stay_cached(tmp_path: Path) -> None:
+    budget = bench.Budget()
+    old = {
+        key: value for key, value in asdict(budget).items() if key not in ("min_epochs", "patience")
+    }
+    save_result({"budget": old}, tmp_path / "F-s0.pt")
+    assert is_cached(tmp_path / "F-s0.pt", budget)
+    assert not is_cached(tmp_path / "F-s0.pt", bench.Budget.converged())
+    assert not is_cached(tmp_path / "F-s0.pt", replace(budget, patience=2))
