@@ -200,6 +200,11 @@ def train_variant(
         trainer.train_epoch()
         val_fde = float(sample_errors(trainer.model, val)["fde"].mean())
         curve.append(val_fde)
+        elapsed = time.perf_counter() - start
+        print(
+            f"  epoch {trainer.epoch}: validation minFDE {val_fde:.4f} ({elapsed:.0f} s)",
+            flush=True,
+        )
         if val_fde < best_fde:
             best_fde, best_epoch = val_fde, trainer.epoch
             best_state = copy.deepcopy(trainer.model.state_dict())
