@@ -28,6 +28,7 @@ from torch import Tensor
 from longtail_contrast.attributes import tail_subsets
 
 from ..data.eth_ucy import SCENES
+from .curves import plot_curves
 from .intervals import paired_change
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .run_cache import last_epoch_kept
@@ -37,6 +38,7 @@ __all__ = ["COLUMNS", "eth_ucy_errors", "study_markdown", "study_rows", "write_s
 
 COLUMNS = (
     "dataset",
+    "budget",
     "variant",
     "ranking",
     "subset",
@@ -48,7 +50,8 @@ COLUMNS = (
     "ci_low_pct",
     "ci_high_pct",
 )
-VARIANTS = ("0", "F", "Fw", "Fn", "Fp")
+VARIANTS = ("0", "F", "Fw", "Fn", "Fp", "Fk")
+HALF_PASS, CONVERGED = "half_pass", "converged"  # the budgets: 8 x 2,048 windows; Budget.converged
 Errors = dict[str, dict[int, dict[str, Tensor]]]  # variant → seed → metric → (W,)
 
 
@@ -67,11 +70,17 @@ def eth_ucy_errors(
 
 
 def study_rows(
-    dataset: str, errors: Errors, subsets: dict[str, dict[str, Tensor]], *, resamples: int = 2000
+    dataset: str,
+    errors: Errors,
+    subsets: dict[str, dict[str, Tensor]],
+    *,
+    budget: str = HALF_PASS,
+    resamples: int = 2000,
 ) -> list[dict[str, object]]:
-    """The rows of one dataset: every variant of ``errors`` (``"0"`` among them, the
-    reference) under every ranking → subset → ``(W,)`` bool mask of ``subsets``. A variant is
-    compared over the seeds it shares with variant 0."""
+    """The rows of one dataset at one ``budget`` (`HALF_PASS` or `CONVERGED`): every variant
+    of ``errors`` (``"0"`` among them, the reference) under every ranking → subset →
+    ``(W,)`` bool mask of ``subsets``. A variant is compared over the seeds it shares with
+    variant 0."""
     plain = errors.get("0", {})
     rows: list[dict[str, object]] = []
     for variant, runs in errors.items():
@@ -93,7 +102,7 @@ def study_rows(
                         mask,
                         resamples=resamples,
                     )
-                row = {"dataset": dataset, "variant": variant, "ranking": ranking,
+                row = {"dataset": dataset, "budget": budget, "variant": variant, "ranking": ranking,
                        "subset": subset, "n_seeds": len(seeds), "n_samples": int(mask.sum()),
                        "minADE": means["ade"], "minFDE": means["fde"]}  # fmt: skip
                 rows.append(row | dict(zip(COLUMNS[-3:], change, strict=True)))
@@ -110,18 +119,22 @@ def _cell(row: dict[str, object]) -> str:
 
 
 def study_markdown(rows: list[dict[str, object]]) -> str:
-    """One table per (dataset, ranking): a row per variant, a column per subset with
+    """One table per (dataset, budget, ranking): a row per variant, a column per subset with
     minFDE and, for every variant but 0, its change against 0 and the interval."""
     lines: list[str] = []
-    keys = list(dict.fromkeys((r["dataset"], r["ranking"]) for r in rows))
-    for dataset, ranking in keys:
-        block = [r for r in rows if (r["dataset"], r["ranking"]) == (dataset, ranking)]
+    keys = list(dict.fromkeys((r["dataset"], r["budget"], r["ranking"]) for r in rows))
+    for dataset, budget, ranking in keys:
+        block = [
+            r
+            for r in rows
+            if (r["dataset"], r["budget"], r["ranking"]) == (dataset, budget, ranking)
+        ]
         subsets = list(dict.fromkeys(r["subset"] for r in block))
         sizes = ", ".join(
             f"{s} {next(r['n_samples'] for r in block if r['subset'] == s)}" for s in subsets
         )
         lines += [
-            f"### {dataset}, ranking `{ranking}`",
+            f"### {dataset}, {budget.replace('_', ' ')} budget, ranking `{ranking}`",
             "",
             f"minFDE (m) and its change against variant 0 of the same seed (%, negative is "
             f"better, 95 % paired bootstrap interval). Windows: {sizes}."
@@ -153,12 +166,20 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = list(dict.fromkeys((r["dataset"], r["ranking"]) for r in rows))
+    keys = list(dict.fromkeys((r["dataset"], r["budget"], r["ranking"]) for r in rows))
+    columns = 3
+    lines_of_panels = max(1, -(-len(keys) // columns))
     figure, axes = plt.subplots(
-        1, max(len(keys), 1), figsize=(4.5 * max(len(keys), 1), 3.6), squeeze=False
+        lines_of_panels, columns, figsize=(4.5 * columns, 3.6 * lines_of_panels), squeeze=False
     )
-    for axis, (dataset, ranking) in zip(axes[0], keys, strict=False):
-        block = [r for r in rows if (r["dataset"], r["ranking"]) == (dataset, ranking)]
+    for axis in axes.flat[len(keys) :]:
+        axis.set_visible(False)
+    for axis, (dataset, budget, ranking) in zip(axes.flat, keys, strict=False):
+        block = [
+            r
+            for r in rows
+            if (r["dataset"], r["budget"], r["ranking"]) == (dataset, budget, ranking)
+        ]
         subsets = list(dict.fromkeys(r["subset"] for r in block))
         variants = [v for v in dict.fromkeys(r["variant"] for r in block) if v != "0"]
         for offset, variant in enumerate(variants):
@@ -171,7 +192,7 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
         axis.axhline(0.0, color="grey", linewidth=0.8)
         axis.set_xticks(range(len(subsets)), subsets, rotation=45)
         axis.set_ylabel("minFDE change vs variant 0 (%)")
-        axis.set_title(f"{dataset}, {ranking}")
+        axis.set_title(f"{dataset}, {budget.replace('_', ' ')}, {ranking}")
         axis.legend(fontsize=8)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -195,14 +216,19 @@ def write_study(rows: list[dict[str, object]], folder: Path) -> list[Path]:
 
 
 def eth_ucy_rows(
-    out: Path, heldout_seed: int, seeds: list[int], scenes: tuple[str, ...] = SCENES
+    out: Path,
+    heldout_seed: int,
+    seeds: list[int],
+    scenes: tuple[str, ...] = SCENES,
+    budget: str = HALF_PASS,
 ) -> list[dict[str, object]]:
     """The ETH/UCY rows of the cache ``out`` (`eth_ucy_benchmark`'s ``--out``), over
     ``seeds`` but ``heldout_seed``, which ranks the ``plain_heldout`` tails."""
     compared = [s for s in seeds if s != heldout_seed]
     rankings = pooled_rankings(out, list(scenes), heldout_seed)
     subsets = {name: tail_subsets(rank_by, PERCENTS) for name, rank_by in rankings.items()}
-    return study_rows("eth_ucy", eth_ucy_errors(out, compared, list(scenes)), subsets)
+    errors = eth_ucy_errors(out, compared, list(scenes))
+    return study_rows("eth_ucy", errors, subsets, budget=budget)
 
 
 def selected_epochs(
@@ -232,7 +258,9 @@ def selected_epochs(
     return "\n".join(lines) + "\n"
 
 
-def synthetic_rows(out: Path, heldout_seed: int, seeds: list[int]) -> list[dict[str, object]]:
+def synthetic_rows(
+    out: Path, heldout_seed: int, seeds: list[int], budget: str = HALF_PASS
+) -> list[dict[str, object]]:
     """The rows of the controlled study's cache ``out`` (`synthetic_study`): rankings
     ``world`` (the world's behaviour labels), ``cv`` and ``plain_heldout``, over ``seeds``
     but ``heldout_seed``."""
@@ -256,14 +284,22 @@ def synthetic_rows(out: Path, heldout_seed: int, seeds: list[int]) -> list[dict[
     if heldout.exists():
         plain = torch.load(heldout, weights_only=False)["fde"]
         subsets["plain_heldout"] = tail_subsets(plain, PERCENTS)
-    return study_rows("synthetic", errors, subsets)
+    return study_rows("synthetic", errors, subsets, budget=budget)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--eth-ucy", type=Path, required=True, help="eth_ucy_benchmark's --out")
+    parser.add_argument(
+        "--eth-ucy", type=Path, required=True, help="eth_ucy_benchmark's --out, half-pass budget"
+    )
     parser.add_argument(
         "--synthetic", type=Path, default=None, help="synthetic_study's --out (optional)"
+    )
+    parser.add_argument(
+        "--eth-ucy-converged",
+        type=Path,
+        default=None,
+        help="eth_ucy_benchmark --converged's --out (optional): the converged rows and curves",
     )
     parser.add_argument("--heldout-seed", type=int, default=5)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
@@ -272,14 +308,28 @@ def main(argv: list[str] | None = None) -> None:
     rows = eth_ucy_rows(args.eth_ucy, args.heldout_seed, args.seeds)
     if args.synthetic is not None:
         rows += synthetic_rows(args.synthetic, args.heldout_seed, args.seeds)
+    seeds = [s for s in args.seeds if s != args.heldout_seed]
+    epochs = "### Half-pass budget\n\n" + selected_epochs(args.eth_ucy, seeds)
+    if args.eth_ucy_converged is not None:
+        converged = args.eth_ucy_converged
+        rows += eth_ucy_rows(converged, args.heldout_seed, args.seeds, budget=CONVERGED)
+        epochs += "\n### Converged budget\n\n" + selected_epochs(converged, seeds)
+        curves = plot_curves(converged, args.out / "study_curves.png", list(SCENES), seeds=seeds)
+        if curves is not None:
+            print(f"wrote {curves}")
     for path in write_study(rows, args.out):
         print(f"wrote {path}")
-    seeds = [s for s in args.seeds if s != args.heldout_seed]
-    (args.out / "study_epochs.md").write_text(selected_epochs(args.eth_ucy, seeds))
-    changes = val_changes(args.eth_ucy, list(SCENES), list(VARIANTS[1:]), seeds)
-    chosen = choose(changes) if changes else ""
-    (args.out / "study_selection.md").write_text(selection_markdown(changes, chosen))
-    print(f"wrote {args.out / 'study_selection.md'}" + (f": chose {chosen}" if chosen else ""))
+    (args.out / "study_epochs.md").write_text(epochs)
+    selections = [("Half-pass budget", args.eth_ucy)]
+    if args.eth_ucy_converged is not None:
+        selections.append(("Converged budget", args.eth_ucy_converged))
+    text = ""
+    for title, out in selections:
+        changes = val_changes(out, list(SCENES), list(VARIANTS[1:]), seeds)
+        chosen = choose(changes) if changes else ""
+        text += f"### {title}\n\n" + selection_markdown(changes, chosen) + "\n"
+        print(f"{title}: " + (f"chose {chosen}" if chosen else "no option to choose yet"))
+    (args.out / "study_selection.md").write_text(text)
 
 
 if __name__ == "__main__":

@@ -40,7 +40,27 @@ def test_the_rows_are_the_pooled_means_and_paired_changes(tmp_path: Path) -> Non
     assert tuple(read[0]) == COLUMNS and len(read) == len(rows)
     assert float(next(r for r in read if r["variant"] == "F")["change_pct"]) < 0
     text = paths[1].read_text()
-    assert "### eth_ucy, ranking `cv`" in text and "-50.0 %" in text
+    assert "### eth_ucy, half pass budget, ranking `cv`" in text and "-50.0 %" in text
+    assert {row["budget"] for row in read} == {"half_pass"}
+
+
+def test_converged_rows_carry_their_budget_and_the_curves_are_drawn(tmp_path: Path) -> None:
+    from examples.sail.studies.curves import plot_curves, validation_curves
+    from examples.sail.studies.study import CONVERGED
+
+    fake_cache(tmp_path, bench.Budget.converged())
+    rows = eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES, budget=CONVERGED)
+    assert rows and {row["budget"] for row in rows} == {"converged"}
+    assert plot_curves(tmp_path, tmp_path / "curves.png", list(SCENES)) is None  # no curve yet
+    for scene in SCENES:
+        path = tmp_path / scene / "F-s0.pt"
+        result = torch.load(path, weights_only=False)
+        torch.save({**result, "val_curve": [0.5, 0.4, 0.45, 0.46], "epoch": 2}, path)
+    curves = validation_curves(tmp_path, list(SCENES), ("0", "F"), [0, 1])
+    assert set(curves) == {(scene, "F", 0) for scene in SCENES}
+    assert curves["eth", "F", 0] == ([0.5, 0.4, 0.45, 0.46], 2)
+    drawn = plot_curves(tmp_path, tmp_path / "curves.png", list(SCENES))
+    assert drawn is not None and drawn.stat().st_size > 1000
 
 
 def test_a_variant_without_variant_0_of_its_seed_is_left_out(tmp_path: Path) -> None:
