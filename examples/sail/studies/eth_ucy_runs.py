@@ -35,7 +35,6 @@ paper's code (`truncated_windows`), because its published figures are measured t
 from __future__ import annotations
 
 import argparse
-import copy
 import math
 import time
 from dataclasses import asdict, dataclass
@@ -62,6 +61,7 @@ from .eth_ucy_report import (
     write_csv,
 )
 from .run_cache import is_cached, save_result
+from .stopping import train_keeping_best
 from .variants import TABLE8, TRAINED, with_variant
 
 CV_ANGLE_STD = math.radians(25.0)
@@ -194,33 +194,17 @@ def train_variant(
     patience, stop early (see `Budget`); the result records the validation curve."""
     start = time.perf_counter()
     trainer = Trainer(variant_config(variant, seed, budget), train)
-    best_fde, best_state, best_epoch = math.inf, None, 0
-    curve: list[float] = []
-    for _ in range(budget.epochs):
-        trainer.train_epoch()
-        val_fde = float(sample_errors(trainer.model, val)["fde"].mean())
-        curve.append(val_fde)
-        elapsed = time.perf_counter() - start
-        print(
-            f"  epoch {trainer.epoch}: validation minFDE {val_fde:.4f} ({elapsed:.0f} s)",
-            flush=True,
-        )
-        if val_fde < best_fde:
-            best_fde, best_epoch = val_fde, trainer.epoch
-            best_state = copy.deepcopy(trainer.model.state_dict())
-        if budget.patience is not None and (
-            trainer.epoch >= budget.min_epochs and trainer.epoch - best_epoch >= budget.patience
-        ):
-            break
-    trainer.model.load_state_dict(best_state)
-    trainer.refit_mode_scorer(budget.mode_refit_epochs)
+    kept = train_keeping_best(
+        trainer,
+        val,
+        min_epochs=budget.min_epochs,
+        patience=budget.patience,
+        refit_epochs=budget.mode_refit_epochs,
+    )
     return {
         **sample_errors(trainer.model, test),
         "val": sample_errors(trainer.model, val),
-        "val_fde": best_fde,
-        "val_curve": curve,
-        "epoch": best_epoch,
-        "trained_epochs": trainer.epoch,
+        **kept,
         "seconds": time.perf_counter() - start,
         "budget": asdict(budget),
         "log": trainer.log,

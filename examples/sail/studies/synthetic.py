@@ -10,8 +10,10 @@ tails can be read by the world's labels (`world_labels`) as well as by the paper
 
 Each (variant, seed) trains on ``mini_train`` at the demo's budget (8 epochs of a fresh random
 subset per epoch, warm-up 2, re-clustering every epoch, K = 25, the mode scorer refitted after
-the last epoch, which is the one evaluated: the world has no validation split, so nothing is
-chosen here; the options come from the ETH/UCY validation choice). Every run is cached as
+the last epoch, which is the one evaluated: the first study gave the world no validation
+split, so nothing was chosen there; the options come from the ETH/UCY validation choice), or
+with ``--converged`` at the second study's budget, stopped on a validation world generated
+apart (`SyntheticBudget.converged`). Every run is cached as
 ``OUT/VARIANT-sSEED.pt`` (per-sample test errors, written atomically), with
 ``OUT/baselines.pt`` (constant velocity's per-sample errors, the labels and the tokens), so an
 interrupted study resumes; `study` reads the cache.
@@ -21,7 +23,7 @@ from __future__ import annotations
 
 import argparse
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import torch
@@ -35,6 +37,7 @@ from ..model.predictor import SAILConfig
 from ..report.evaluate import sample_errors
 from ..training.trainer import Prepared, TrainConfig, Trainer, prepare
 from .run_cache import is_cached, save_result
+from .stopping import train_keeping_best
 from .variants import TRAINED, with_variant
 
 __all__ = ["SyntheticBudget", "run", "variant_config", "world_labels"]
@@ -45,14 +48,40 @@ MODES = 25
 @dataclass(frozen=True)
 class SyntheticBudget:
     """The world and what one run may spend (the demo: 8 epochs, warm-up 2, re-clustering 1,
-    every one of its ~3,500 training samples per epoch)."""
+    every one of its ~3,500 training samples per epoch).
+
+    With a ``val_world_seed`` the runs stop on validation, as ETH/UCY's converged ones
+    (`eth_ucy_runs.Budget`): a second world of that seed, generated apart from the test
+    scenes, gives the validation split (its ``mini_val``), and a run keeps its epoch of lowest
+    validation minFDE, stopping after ``min_epochs`` once that has not improved for
+    ``patience`` epochs. `converged` is the second study's budget.
+    """
 
     scene_seconds: float = 160.0
     world_seed: int = 0
     epochs: int = 8
-    samples_per_epoch: int = 4096
+    samples_per_epoch: int | None = 4096
     warmup_epochs: int = 2
     recluster_every: int = 1
+    val_world_seed: int | None = None
+    min_epochs: int = 0
+    patience: int | None = None
+
+    @classmethod
+    def converged(
+        cls, max_epochs: int = 24, min_epochs: int = 5, patience: int = 3
+    ) -> SyntheticBudget:
+        """Epochs of one pass each, stopped on a validation world of seed 1 (see the class);
+        the warm-up, re-clustering and momentum are the paper's fractions of the cap."""
+        return cls(
+            epochs=max_epochs,
+            samples_per_epoch=None,
+            warmup_epochs=max(1, round(max_epochs * 10 / 120)),
+            recluster_every=max(1, round(max_epochs * 5 / 120)),
+            val_world_seed=1,
+            min_epochs=min_epochs,
+            patience=patience,
+        )
 
 
 def world_labels(seed: int, options: WorldOptions) -> dict[str, str]:
@@ -112,6 +141,8 @@ def run(
     further `WorldOptions` fields (e.g. fewer vehicles, for a quick check)."""
     from ..data.nuscenes_source import NuScenesSource
 
+    if budget.val_world_seed == budget.world_seed:
+        raise ValueError("val_world_seed must differ from world_seed: validation apart")
     wanted = [
         (variant, seed)
         for seed in seeds
@@ -126,6 +157,11 @@ def run(
         prepare(NuScenesSource(dataroot, "v1.0-mini", split).samples())
         for split in ("mini_train", "mini_val")
     )
+    val = None
+    if budget.val_world_seed is not None:
+        val_root = dataroot.with_name(f"{dataroot.name}-val{budget.val_world_seed}")
+        ensure_database(val_root, seed=budget.val_world_seed, **options)
+        val = prepare(NuScenesSource(val_root, "v1.0-mini", "mini_val").samples())
     if not (out / "baselines.pt").exists():
         labels = world_labels(budget.world_seed, WorldOptions.from_kwargs(**options))
         save_result(baselines(test, labels), out / "baselines.pt")
@@ -133,11 +169,24 @@ def run(
     for variant, seed in wanted:
         print(f"synthetic {variant} seed {seed}: training", flush=True)
         start = time.perf_counter()
-        trainer = Trainer(variant_config(variant, seed, budget, *steps), train)
-        while trainer.epoch < budget.epochs:
-            trainer.train_epoch()  # the last one refits the mode scorer
+        config = variant_config(variant, seed, budget, *steps)
+        if val is None:  # the last epoch is evaluated, its mode scorer refitted
+            trainer = Trainer(config, train)
+            while trainer.epoch < budget.epochs:
+                trainer.train_epoch()
+            kept: dict[str, object] = {}
+        else:  # the refit runs on the kept epoch
+            trainer = Trainer(replace(config, mode_refit_epochs=0), train)
+            kept = train_keeping_best(
+                trainer,
+                val,
+                min_epochs=budget.min_epochs,
+                patience=budget.patience,
+                refit_epochs=config.mode_refit_epochs,
+                label=f"synthetic {variant} seed {seed}: ",
+            )
         result = sample_errors(trainer.model, test)
-        result |= {
+        result |= kept | {
             "budget": asdict(budget),
             "seconds": time.perf_counter() - start,
             "log": trainer.log,
@@ -172,8 +221,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--scene-seconds", type=float, default=SyntheticBudget.scene_seconds)
     parser.add_argument("--epochs", type=int, default=SyntheticBudget.epochs)
+    parser.add_argument(
+        "--converged",
+        action="store_true",
+        help="SyntheticBudget.converged: passes until a validation world stops improving",
+    )
     args = parser.parse_args(argv)
-    budget = SyntheticBudget(scene_seconds=args.scene_seconds, epochs=args.epochs)
+    budget = (
+        replace(SyntheticBudget.converged(), scene_seconds=args.scene_seconds)
+        if args.converged
+        else SyntheticBudget(scene_seconds=args.scene_seconds, epochs=args.epochs)
+    )
     run(args.dataroot, args.out, args.variants, args.seeds, budget)
 
 

@@ -52,3 +52,27 @@ def test_runs_are_cached_with_labels_and_read_as_study_rows(tmp_path: Path) -> N
         r for r in rows if (r["variant"], r["ranking"], r["subset"]) == ("F", "cv", "All")
     )
     assert everything["n_samples"] == n and everything["n_seeds"] == 1
+
+
+def test_converged_runs_stop_on_a_validation_world_generated_apart(tmp_path: Path) -> None:
+    pytest.importorskip("nuscenes")
+    from dataclasses import replace
+
+    from examples.sail.studies.synthetic import SyntheticBudget, run
+
+    converged = SyntheticBudget.converged()
+    assert converged.val_world_seed not in (None, converged.world_seed)
+    assert converged.samples_per_epoch is None and converged.patience == 3
+    budget = replace(
+        converged, scene_seconds=10.0, epochs=3, min_epochs=1, patience=1, warmup_epochs=1
+    )
+    out = tmp_path / "results"
+    run(tmp_path / "db", out, ["0"], [0], budget, world_options=TINY)
+    assert (tmp_path / "db-val1").is_dir()  # the validation world, apart from the test one
+    result = torch.load(out / "0-s0.pt", weights_only=False)
+    curve = result["val_curve"]
+    assert len(curve) == result["trained_epochs"] <= 3
+    assert result["epoch"] == min(range(len(curve)), key=curve.__getitem__) + 1
+    assert "cls_refit" not in result["log"][-1]  # refitted on the kept epoch instead
+    with pytest.raises(ValueError, match="val_world_seed must differ"):
+        run(tmp_path / "db2", out / "x", ["0"], [0], replace(budget, val_world_seed=0))
