@@ -22,5 +22,14 @@ benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
     --variants 0 F Fp --seeds 0 1 2
 .venv/bin/python -m examples.sail.synthetic_study --out results/synthetic --variants 0 --seeds 5
 
+# the converged study: each run passes over its training windows until validation stops
+# improving (Budget.converged); 0 and F on every scene and seed first, then variant 0 of seed 5,
+# then the generated world stopped on a validation world of its own
+benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1 2 3 4
+benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
+.venv/bin/python -m examples.sail.synthetic_study --converged --out results/synthetic_converged \
+    --variants 0 F --seeds 0 1 2 3 4 5
+
 .venv/bin/python -m examples.sail.study --eth-ucy results/eth_ucy_modes \
-    --synthetic results/synthetic --out docs/results
+    --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
+    --synthetic-converged results/synthetic_converged --out docs/results

@@ -296,6 +296,12 @@ def main(argv: list[str] | None = None) -> None:
         "--synthetic", type=Path, default=None, help="synthetic_study's --out (optional)"
     )
     parser.add_argument(
+        "--synthetic-converged",
+        type=Path,
+        default=None,
+        help="synthetic_study --converged's --out (optional)",
+    )
+    parser.add_argument(
         "--eth-ucy-converged",
         type=Path,
         default=None,
@@ -308,6 +314,9 @@ def main(argv: list[str] | None = None) -> None:
     rows = eth_ucy_rows(args.eth_ucy, args.heldout_seed, args.seeds)
     if args.synthetic is not None:
         rows += synthetic_rows(args.synthetic, args.heldout_seed, args.seeds)
+    if args.synthetic_converged is not None:
+        converged_world = args.synthetic_converged
+        rows += synthetic_rows(converged_world, args.heldout_seed, args.seeds, budget=CONVERGED)
     seeds = [s for s in args.seeds if s != args.heldout_seed]
     epochs = "### Half-pass budget\n\n" + selected_epochs(args.eth_ucy, seeds)
     if args.eth_ucy_converged is not None:
