@@ -3,6 +3,7 @@ site_description: Long-tail trajectory prediction components from the SAIL paper
 
 theme:
   name: material
+  font: false  # the system's fonts: nothing is fetched from a font service
   features:
     - navigation.sections
     - content.code.copy
@@ -21,7 +22,8 @@ markdown_extensions:
 
 extra_javascript:
   - javascripts/mathjax.js
-  - https://cdn.jsdelivr.net/npm/mathjax@3/es5/tex-mml-chtml.js
+  # the site's own copy (scripts/_docs_assets.sh): formulas render without a network
+  - javascripts/mathjax/tex-mml-chtml.js
 
 plugins:
   - search

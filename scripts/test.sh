@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # Everything that checks the project: ruff, mypy, pytest (unit + hypothesis, the docstring
-# examples, the slow and distributed tests; the CUDA ones skip without a GPU), mkdocs --strict.
+# examples, the slow and distributed tests, the built site in headless Chromium; the CUDA ones
+# skip without a GPU), mkdocs --strict.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
+source scripts/_docs_assets.sh  # the site's own MathJax (formulas without a network)
+source scripts/_browser.sh      # Chromium for the site test
 
 echo "== ruff"
 .venv/bin/ruff check .
