@@ -47,6 +47,9 @@ exclude_docs: |
   results/study_tables.md
   results/study_selection.md
   results/study_epochs.md
+  results/predictor_accuracy.md
+  performance/predictor_tables.md
+  performance/predictor/*
 
 nav:
   - Home: index.md

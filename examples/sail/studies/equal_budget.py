@@ -1,7 +1,9 @@
 """Two sets of cached ETH/UCY runs at the same budget, side by side: is the newer as accurate?
 
 ``python -m examples.sail.studies.equal_budget BEFORE AFTER`` (two ``--out`` folders of
-`eth_ucy_benchmark`, e.g. ``results/eth_ucy_modes results/eth_ucy_once_per_window``)
+`eth_ucy_benchmark`, e.g. ``results/eth_ucy_modes results/eth_ucy_once_per_window``);
+``--choices results/eth_ucy_choices --write docs/results/predictor_accuracy.md`` writes the
+Performance page's snippet, with the settings compared on validation (`choices_markdown`)
 
 For each variant both sets have, per set: the AVG over the five scenes (as the ETH/UCY tables
 report it) of the test best-of-20 minADE/minFDE, minFDE_1 and the validation minFDE of the
@@ -21,7 +23,7 @@ import torch
 from ..data.eth_ucy import SCENES
 from .run_cache import last_epoch_kept
 
-__all__ = ["equal_budget_markdown", "run_metrics"]
+__all__ = ["CHOICES", "choices_markdown", "equal_budget_markdown", "run_metrics"]
 
 METRICS = {"ade": "minADE", "fde": "minFDE", "fde1": "minFDE_1", "val": "val minFDE"}
 
@@ -79,13 +81,70 @@ def equal_budget_markdown(before: Path, after: Path, variants: tuple[str, ...] =
     return "\n".join(lines) + "\n"
 
 
+# the settings compared on validation while the predictor was made faster, as folders of
+# results/eth_ucy_choices (full SAIL, seeds 0 and 1, the first four scenes, half-pass budget)
+CHOICES = {
+    "whole_windows": "batches of whole windows",
+    "random_targets": "batches of random targets",
+    "runs_of_2": "runs of at most 2 targets of a window",
+    "runs_of_4": "runs of at most 4 targets of a window",
+    "whole_windows_with_step": "whole windows, the neighbour's last step in its pose",
+    "runs_of_4_with_step": "runs of at most 4, the neighbour's last step in its pose",
+    "whole_windows_batch_128": "whole windows in batches of 128, the learning rate × 2",
+}
+CHOICE_SCENES = ("eth", "hotel", "univ", "zara1")
+
+
+def choices_markdown(root: Path, variant: str = "F") -> str:
+    """The validation minFDE of the kept epoch of every run under ``root``'s `CHOICES`
+    folders: the mean over the seeds per scene, and over every run."""
+    lines = [
+        "| Setting | Runs | " + " | ".join(CHOICE_SCENES) + " | mean |",
+        "| --- | --- | " + " | ".join("---" for _ in CHOICE_SCENES) + " | --- |",
+    ]
+    for folder, label in CHOICES.items():
+        runs = {
+            scene: [
+                run_metrics(path)["val"]
+                for path in sorted((root / folder / scene).glob(f"{variant}-s*.pt"))
+            ]
+            for scene in CHOICE_SCENES
+        }
+        every = [value for values in runs.values() for value in values]
+        if not every:
+            continue
+        cells = [f"{statistics.mean(v):.3f}" if v else "–" for v in runs.values()]
+        lines.append(
+            f"| {label} | {len(every)} | "
+            + " | ".join(cells)
+            + f" | {statistics.mean(every):.3f} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _section(name: str, text: str) -> str:
+    return f"<!-- --8<-- [start:{name}] -->\n{text}<!-- --8<-- [end:{name}] -->\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("before", type=Path, help="eth_ucy_benchmark --out of the earlier runs")
     parser.add_argument("after", type=Path, help="eth_ucy_benchmark --out of the later runs")
     parser.add_argument("--variants", nargs="+", default=["0", "F"])
+    parser.add_argument(
+        "--choices", type=Path, default=None, help="a folder of CHOICES runs to tabulate too"
+    )
+    parser.add_argument(
+        "--write", type=Path, default=None, help="write the tables here as snippet sections"
+    )
     args = parser.parse_args(argv)
-    print(equal_budget_markdown(args.before, args.after, tuple(args.variants)), end="")
+    text = _section("equal", equal_budget_markdown(args.before, args.after, tuple(args.variants)))
+    if args.choices is not None:
+        text += "\n" + _section("choices", choices_markdown(args.choices))
+    if args.write is None:
+        print(text, end="")
+    else:
+        args.write.write_text(text)
 
 
 if __name__ == "__main__":

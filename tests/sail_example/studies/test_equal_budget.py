@@ -50,4 +50,4 @@ def test_the_table_is_the_mean_and_range_of_the_seeds_averages(tmp_path: Path, c
         assert cells[4] == expected
         assert cells[-2] == f"{len(SCENES)}/{3 * len(SCENES)}"  # seed 1 kept its last epoch
     main([str(before), str(after), "--variants", "F"])
-    assert capsys.readouterr().out == table
+    assert capsys.readouterr().out.split("\n", 1)[1].rsplit("<!--", 1)[0] == table

@@ -1,0 +1,69 @@
+"""The docs' generated snippets are what their scripts write from the committed results: a
+figure on a results or performance page cannot drift from its source."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from examples.sail.studies.equal_budget import (
+    _section,
+    choices_markdown,
+    equal_budget_markdown,
+)
+from examples.sail.studies.study import main as study_main
+
+ROOT = Path(__file__).resolve().parents[2]
+RESULTS, DOCS = ROOT / "results", ROOT / "docs"
+
+
+def _predictor_tables() -> object:
+    spec = importlib.util.spec_from_file_location(
+        "predictor_tables", ROOT / "benchmarks" / "predictor_tables.py"
+    )
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def test_the_performance_tables_are_the_committed_measurements() -> None:
+    tables = _predictor_tables()
+    assert (DOCS / "performance" / "predictor_tables.md").read_text() == tables.tables()
+
+
+def test_the_accuracy_tables_are_the_committed_runs() -> None:
+    expected = _section(
+        "equal",
+        equal_budget_markdown(RESULTS / "eth_ucy_modes", RESULTS / "eth_ucy_once_per_window"),
+    )
+    expected += "\n" + _section("choices", choices_markdown(RESULTS / "eth_ucy_choices"))
+    assert (DOCS / "results" / "predictor_accuracy.md").read_text() == expected
+
+
+@pytest.mark.slow
+def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
+    """`study.csv`, its tables, the kept epochs and the validation choice, rebuilt from
+    ``results/`` (the plot is left out: a PNG is not byte-stable across matplotlib builds)."""
+    arguments = ["--eth-ucy", str(RESULTS / "eth_ucy_modes")]
+    arguments += ["--synthetic", str(RESULTS / "synthetic")]
+    converged = RESULTS / "eth_ucy_converged"
+    if (DOCS / "results" / "study_curves.png").exists():
+        arguments += ["--eth-ucy-converged", str(converged)]
+    study_main([*arguments, "--out", str(tmp_path)])
+    for name in ("study.csv", "study_tables.md", "study_epochs.md", "study_selection.md"):
+        assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
+
+
+def test_a_changed_measurement_changes_the_tables(tmp_path: Path, monkeypatch) -> None:
+    """The comparison can fail: the tables follow the measurement files."""
+    tables = _predictor_tables()
+    measured = tmp_path / "predictor"
+    measured.mkdir()
+    for path in tables.MEASURED.glob("*.txt"):
+        (measured / path.name).write_text(path.read_text())
+    run = measured / f"run_{tables.AFTER}_1.txt"
+    run.write_text(run.read_text().replace("| **whole process** | **", "| **whole process** | **9"))
+    monkeypatch.setattr(tables, "MEASURED", measured)
+    assert tables.tables() != (DOCS / "performance" / "predictor_tables.md").read_text()
