@@ -67,3 +67,18 @@ def test_a_changed_measurement_changes_the_tables(tmp_path: Path, monkeypatch) -
     run.write_text(run.read_text().replace("| **whole process** | **", "| **whole process** | **9"))
     monkeypatch.setattr(tables, "MEASURED", measured)
     assert tables.tables() != (DOCS / "performance" / "predictor_tables.md").read_text()
+
+
+def test_the_install_page_lists_every_extra_of_the_project() -> None:
+    """The extras table of the Install page names exactly the packages of pyproject.toml."""
+    import re
+
+    tomllib = pytest.importorskip("tomllib", reason="tomllib (Python 3.11+)")
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    wanted = {
+        extra: {re.split(r"[<>=\[ ]", item, maxsplit=1)[0] for item in items}
+        for extra, items in project["optional-dependencies"].items()
+    }
+    rows = re.findall(r"^\| `(\w+)` \| ([^|]+) \|", (DOCS / "install.md").read_text(), re.M)
+    listed = {extra: {name.strip() for name in names.split(",")} for extra, names in rows}
+    assert listed == wanted
