@@ -48,11 +48,10 @@ def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     ``results/`` (the plot is left out: a PNG is not byte-stable across matplotlib builds)."""
     arguments = ["--eth-ucy", str(RESULTS / "eth_ucy_modes")]
     arguments += ["--synthetic", str(RESULTS / "synthetic")]
-    converged = RESULTS / "eth_ucy_converged"
-    if (DOCS / "results" / "study_curves.png").exists():
-        arguments += ["--eth-ucy-converged", str(converged)]
+    arguments += ["--eth-ucy-converged", str(RESULTS / "eth_ucy_converged")]
     study_main([*arguments, "--out", str(tmp_path)])
-    for name in ("study.csv", "study_tables.md", "study_epochs.md", "study_selection.md"):
+    names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
+    for name in (*names, "study_selection.md"):
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
 
 
@@ -82,3 +81,22 @@ def test_the_install_page_lists_every_extra_of_the_project() -> None:
     rows = re.findall(r"^\| `(\w+)` \| ([^|]+) \|", (DOCS / "install.md").read_text(), re.M)
     listed = {extra: {name.strip() for name in names.split(",")} for extra, names in rows}
     assert listed == wanted
+
+
+def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
+    """The budgets the study and results pages describe in words are the ones the runs use."""
+    from examples.sail.studies.eth_ucy_runs import Budget
+
+    half, converged = Budget(), Budget.converged()
+    study = (DOCS / "results" / "study.md").read_text()
+    results = (DOCS / "results" / "eth_ucy.md").read_text()
+    assert (half.epochs, half.samples_per_epoch, half.val_samples) == (8, 2048, 2000)
+    assert "8 epochs of 2,048 random windows" in study and "2,000 validation windows" in study
+    assert "**8 epochs of 2,048 randomly drawn windows**" in results
+    assert (converged.min_epochs, converged.patience, converged.epochs) == (5, 3, 24)
+    assert (
+        "at least 5, and on until the validation minFDE has not improved for\n3 epochs, at most 24"
+        in study
+    )
+    assert converged.samples_per_epoch is None and "one whole pass" in study
+    assert (converged.warmup_epochs, converged.recluster_every) == (2, 1)  # 24·10/120, 24·5/120

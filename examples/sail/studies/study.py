@@ -34,7 +34,14 @@ from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .run_cache import last_epoch_kept
 from .selection import choose, selection_markdown, val_changes
 
-__all__ = ["COLUMNS", "eth_ucy_errors", "study_markdown", "study_rows", "write_study"]
+__all__ = [
+    "COLUMNS",
+    "eth_ucy_errors",
+    "headline_markdown",
+    "study_markdown",
+    "study_rows",
+    "write_study",
+]
 
 COLUMNS = (
     "dataset",
@@ -51,6 +58,7 @@ COLUMNS = (
     "ci_high_pct",
 )
 VARIANTS = ("0", "F", "Fw", "Fn", "Fp", "Fk")
+DATASET_NAMES = {"eth_ucy": "ETH/UCY, pooled", "synthetic": "The generated world"}
 HALF_PASS, CONVERGED = "half_pass", "converged"  # the budgets: 8 x 2,048 windows; Budget.converged
 Errors = dict[str, dict[int, dict[str, Tensor]]]  # variant → seed → metric → (W,)
 
@@ -158,42 +166,117 @@ def study_markdown(rows: list[dict[str, object]]) -> str:
     return "\n".join(lines) if lines else "No run is cached yet.\n"
 
 
+def headline_columns(block: list[dict[str, object]]) -> list[tuple[str, str, str]]:
+    """The headline's ``(ranking, subset, name)`` columns of one (dataset, budget) block: on
+    ETH/UCY the pooled Top 1 % under each ranking and All; on the generated world each
+    labelled behaviour (ranking ``world``) and All. ``name`` gives the subset's windows."""
+    rankings = {r["ranking"] for r in block}
+    if "world" in rankings:
+        wanted = [("world", r["subset"]) for r in block if r["ranking"] == "world"]
+        wanted = [c for c in dict.fromkeys(wanted) if c[1] != "Rest"]
+    else:
+        wanted = [(k, "Top 1%") for k in ("cv", "plain_heldout") if k in rankings]
+        wanted.append((wanted[0][0], "All"))
+    columns = []
+    for ranking, subset in wanted:
+        size = next(
+            r["n_samples"] for r in block if (r["ranking"], r["subset"]) == (ranking, subset)
+        )
+        name = f"All ({size})" if subset == "All" else f"{subset} by `{ranking}` ({size})"
+        columns.append((ranking, subset, name))
+    return columns
+
+
+def headline_blocks(
+    rows: list[dict[str, object]],
+) -> dict[tuple[str, str], list[dict[str, object]]]:
+    """``(dataset, budget)`` → its rows, in the order of ``rows``."""
+    blocks: dict[tuple[str, str], list[dict[str, object]]] = {}
+    for row in rows:
+        blocks.setdefault((str(row["dataset"]), str(row["budget"])), []).append(row)
+    return blocks
+
+
+def headline_markdown(rows: list[dict[str, object]]) -> str:
+    """The study's headline, one table per (dataset, budget) with every variant but 0 (see
+    `headline_columns`): each cell the change of minFDE against variant 0 with its 95 %
+    interval, in bold where the interval lies entirely below 0."""
+    lines: list[str] = []
+    for (dataset, budget), block in headline_blocks(rows).items():
+        columns = headline_columns(block)
+        cell = {(r["variant"], r["ranking"], r["subset"]): r for r in block}
+        lines += [
+            f"### {DATASET_NAMES[dataset]}, {budget.replace('_', ' ')} budget",
+            "",
+            "| Variant | Seeds | " + " | ".join(name for _, _, name in columns) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in columns) + " |",
+        ]
+        for variant in dict.fromkeys(r["variant"] for r in block if r["variant"] != "0"):
+            seeds = next(r["n_seeds"] for r in block if r["variant"] == variant)
+            text = []
+            for ranking, subset, _ in columns:
+                v = cell[variant, ranking, subset]
+                figure = (
+                    f"{v['change_pct']:+.1f} % [{v['ci_low_pct']:+.1f}, {v['ci_high_pct']:+.1f}]"
+                )
+                text.append(f"**{figure}**" if float(v["ci_high_pct"]) < 0 else figure)
+            lines.append(f"| `{variant}` | {seeds} | " + " | ".join(text) + " |")
+        lines.append("")
+    return "\n".join(lines) if lines else "No run is cached yet.\n"
+
+
 def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
-    """Change of minFDE against variant 0 with its interval, per subset: one panel per
-    (dataset, ranking), one series per variant."""
+    """A forest plot of the headline (`headline_markdown`): one panel per (dataset, budget),
+    one line per (column, variant), the change of minFDE against variant 0 with its 95 %
+    interval, a line at 0 and one at the target's −10 %."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = list(dict.fromkeys((r["dataset"], r["budget"], r["ranking"]) for r in rows))
-    columns = 3
-    lines_of_panels = max(1, -(-len(keys) // columns))
+    blocks = headline_blocks(rows)
+    heights = []
+    for block in blocks.values():
+        variants = {r["variant"] for r in block} - {"0"}
+        heights.append(len(headline_columns(block)) * len(variants) + 1)
     figure, axes = plt.subplots(
-        lines_of_panels, columns, figsize=(4.5 * columns, 3.6 * lines_of_panels), squeeze=False
+        len(blocks),
+        1,
+        figsize=(7.5, 0.32 * sum(heights) + 1.2 * len(blocks)),
+        squeeze=False,
+        gridspec_kw={"height_ratios": heights},
     )
-    for axis in axes.flat[len(keys) :]:
-        axis.set_visible(False)
-    for axis, (dataset, budget, ranking) in zip(axes.flat, keys, strict=False):
-        block = [
-            r
-            for r in rows
-            if (r["dataset"], r["budget"], r["ranking"]) == (dataset, budget, ranking)
-        ]
-        subsets = list(dict.fromkeys(r["subset"] for r in block))
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for axis, ((dataset, budget), block) in zip(axes[:, 0], blocks.items(), strict=True):
+        columns = headline_columns(block)
         variants = [v for v in dict.fromkeys(r["variant"] for r in block) if v != "0"]
-        for offset, variant in enumerate(variants):
-            cells = {r["subset"]: r for r in block if r["variant"] == variant}
-            x = [i + 0.8 * (offset + 0.5) / len(variants) - 0.4 for i in range(len(subsets))]
-            y = [cells[s]["change_pct"] for s in subsets]
-            low = [cells[s]["change_pct"] - cells[s]["ci_low_pct"] for s in subsets]
-            high = [cells[s]["ci_high_pct"] - cells[s]["change_pct"] for s in subsets]
-            axis.errorbar(x, y, yerr=[low, high], fmt="o", capsize=3, label=variant)
-        axis.axhline(0.0, color="grey", linewidth=0.8)
-        axis.set_xticks(range(len(subsets)), subsets, rotation=45)
-        axis.set_ylabel("minFDE change vs variant 0 (%)")
-        axis.set_title(f"{dataset}, {budget.replace('_', ' ')}, {ranking}")
-        axis.legend(fontsize=8)
+        cell = {(r["variant"], r["ranking"], r["subset"]): r for r in block}
+        labels, y = [], 0
+        for ranking, subset, name in columns:
+            for index, variant in enumerate(variants):
+                v = cell[variant, ranking, subset]
+                change = float(v["change_pct"])
+                error = [[change - float(v["ci_low_pct"])], [float(v["ci_high_pct"]) - change]]
+                axis.errorbar(
+                    [change],
+                    [y],
+                    xerr=error,
+                    fmt="o",
+                    capsize=3,
+                    color=colours[index % len(colours)],
+                    label=variant if subset == columns[0][1] and ranking == columns[0][0] else None,
+                )
+                labels.append(f"{name.replace('`', '')}  {variant}")
+                y -= 1
+            y -= 0.5
+        positions = [-(i + 0.5 * (i // len(variants))) for i in range(len(columns) * len(variants))]
+        axis.set_yticks(positions, labels, fontsize=8)
+        axis.axvline(0.0, color="grey", linewidth=0.8)
+        axis.axvline(-10.0, color="grey", linewidth=0.8, linestyle=":")
+        axis.set_title(f"{DATASET_NAMES[dataset]}, {budget.replace('_', ' ')} budget", fontsize=10)
+        axis.grid(axis="x", alpha=0.3)
+        axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="variant")
+    axes[-1, 0].set_xlabel("minFDE change against variant 0 (%), 95 % interval; dotted: −10 %")
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(path, dpi=120)
@@ -202,7 +285,8 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
 
 
 def write_study(rows: list[dict[str, object]], folder: Path) -> list[Path]:
-    """``study.csv``, ``study_tables.md`` and ``study.png`` in ``folder``."""
+    """``study.csv``, ``study_tables.md``, ``study_headline.md`` and ``study.png`` in
+    ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     table = folder / "study.csv"
     with open(table, "w", newline="") as file:
@@ -212,7 +296,9 @@ def write_study(rows: list[dict[str, object]], folder: Path) -> list[Path]:
             writer.writerow({k: f"{v:.4f}" if isinstance(v, float) else v for k, v in row.items()})
     tables = folder / "study_tables.md"
     tables.write_text(study_markdown(rows))
-    return [table, tables, plot_study(rows, folder / "study.png")]
+    headline = folder / "study_headline.md"
+    headline.write_text(headline_markdown(rows))
+    return [table, tables, headline, plot_study(rows, folder / "study.png")]
 
 
 def eth_ucy_rows(
@@ -223,7 +309,10 @@ def eth_ucy_rows(
     budget: str = HALF_PASS,
 ) -> list[dict[str, object]]:
     """The ETH/UCY rows of the cache ``out`` (`eth_ucy_benchmark`'s ``--out``), over
-    ``seeds`` but ``heldout_seed``, which ranks the ``plain_heldout`` tails."""
+    ``seeds`` but ``heldout_seed``, which ranks the ``plain_heldout`` tails; none until every
+    scene has its baselines."""
+    if not all((out / scene / "baselines.pt").exists() for scene in scenes):
+        return []  # the pooled windows need every scene: no rows until each has landed
     compared = [s for s in seeds if s != heldout_seed]
     rankings = pooled_rankings(out, list(scenes), heldout_seed)
     subsets = {name: tail_subsets(rank_by, PERCENTS) for name, rank_by in rankings.items()}
