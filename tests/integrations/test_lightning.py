@@ -74,8 +74,13 @@ def loader(n: int = 96) -> DataLoader:
 ToyPredictor = predictor_class("lightning.pytorch")
 
 
-def trainer(tmp_path: Path, epochs: int = 2, name: str = "lightning.pytorch") -> object:
-    pl, callback = package(name)
+def trainer(
+    tmp_path: Path, epochs: int = 2, name: str = "lightning.pytorch", callback_of: str = ""
+) -> object:
+    """A trainer of package ``name`` with the callback of package ``callback_of`` (default:
+    ``name``)."""
+    pl, _ = package(name)
+    _, callback = package(callback_of or name)
     return pl.Trainer(
         max_epochs=epochs, accelerator="cpu", devices=1, callbacks=[callback()],
         logger=False, enable_checkpointing=False, enable_progress_bar=False,
@@ -129,3 +134,20 @@ def test_a_trainer_refuses_the_other_packages_module(tmp_path: Path) -> None:
     QCNet subclass ``pytorch_lightning.LightningModule``)."""
     with pytest.raises(TypeError, match="LightningModule"):
         trainer(tmp_path, 1).fit(predictor_class("pytorch_lightning")(96), loader())
+
+
+@pytest.mark.parametrize("name", PACKAGES)
+def test_either_packages_callback_runs_under_either_trainer(tmp_path: Path, name: str) -> None:
+    """What the Integrations page says: a trainer takes only its own package's modules, but
+    it runs the other package's callback, schedule, checkpoint and resume included."""
+    other = next(p for p in PACKAGES if p != name)
+    torch.manual_seed(0)
+    model = predictor_class(name)(96)
+    run = trainer(tmp_path, 1, name, callback_of=other)
+    run.fit(model, loader())
+    assert model.objective.efc.num_clusterings == 1  # after the warm-up epoch
+    path = tmp_path / "one.ckpt"
+    run.save_checkpoint(path)
+    resumed = predictor_class(name)(96)
+    trainer(tmp_path, 2, name, callback_of=other).fit(resumed, loader(), ckpt_path=path)
+    assert resumed.objective.efc.num_clusterings == 2
