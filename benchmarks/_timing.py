@@ -58,3 +58,15 @@ def cpu_name() -> str:
     )
     amx = "amx_bf16" in text
     return f"{model} ({'with' if amx else 'without'} AMX), {os.cpu_count()} cores"
+
+
+def commit() -> str:
+    """The checkout's commit (short hash, ``+`` when the tree has uncommitted changes)."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], check=False).returncode != 0
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+" if dirty else "")

@@ -23,13 +23,12 @@ import functools
 import importlib
 import os
 import runpy
-import subprocess
 import sys
 import time
 from collections.abc import Callable
 from typing import Any
 
-from _timing import cpu_name
+from _timing import commit, cpu_name
 
 sys.path.insert(0, os.getcwd())  # the checkout whose examples/ the command runs
 
@@ -92,18 +91,6 @@ def _patch() -> None:
                     setattr(other, name, wrapped)
 
 
-def _commit() -> str:
-    """The checkout's commit (short hash, ``+`` when the tree has uncommitted changes)."""
-    try:
-        head = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(["git", "diff", "--quiet", "HEAD"], check=False).returncode != 0
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+" if dirty else "")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("entry", help="examples.sail.<entry>, e.g. train or eth_ucy_benchmark")
@@ -118,7 +105,7 @@ def main() -> None:
     runpy.run_module(f"examples.sail.{args.entry}", run_name="__main__", alter_sys=True)
     wall = time.perf_counter() - start
     print(f"\nphases of `{args.entry} {' '.join(args.flags)}` on {cpu_name()}")
-    print(f"commit: {_commit()}")
+    print(f"commit: {commit()}")
     print("| phase | seconds | calls |\n| --- | ---: | ---: |")
     for phase in dict.fromkeys(phase for phase, _, _ in PHASES):
         if phase in _totals:

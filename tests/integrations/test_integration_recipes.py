@@ -6,6 +6,7 @@ from __future__ import annotations
 import copy
 import re
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -13,14 +14,9 @@ from torch import nn
 from torch.utils.data import DataLoader, TensorDataset
 
 from longtail_contrast import (
-    AttributeGuidedAugmenter,
     LongTailObjective,
-    OutputCapture,
-    agent_indices,
 )
-from longtail_contrast.attributes import AttributeNormalizer, flat_attributes
-from longtail_contrast.integrations.hivt import FusedDecoder, hivt_view
-from longtail_contrast.integrations.qcnet import qcnet_view
+from longtail_contrast.integrations.hivt import FusedDecoder
 
 pytestmark = pytest.mark.slow
 
@@ -35,33 +31,24 @@ def recipes() -> dict[str, str]:
     return {name: code for name, code in found}
 
 
-# what the page's import block brings into scope
-IMPORTS = {
-    "AttributeGuidedAugmenter": AttributeGuidedAugmenter,
-    "AttributeNormalizer": AttributeNormalizer,
-    "FusedDecoder": FusedDecoder,
-    "LongTailObjective": LongTailObjective,
-    "OutputCapture": OutputCapture,
-    "agent_indices": agent_indices,
-    "flat_attributes": flat_attributes,
-    "hivt_view": hivt_view,
-    "qcnet_view": qcnet_view,
-    "torch": torch,
-}
+IMPORT_BLOCKS = ("imports", "hivt-imports", "qcnet-imports")
 
 
 def run(name: str, namespace: dict[str, object]) -> dict[str, object]:
-    for imported, value in IMPORTS.items():
-        namespace.setdefault(imported, value)
-    exec(compile(recipes()[name], f"docs/integrations.md:{name}", "exec"), namespace)
+    """Execute the page's block ``name`` in ``namespace``, after the page's import blocks
+    (so that every name a block uses is imported or defined by a block, or given here)."""
+    found = recipes()
+    for block in (*IMPORT_BLOCKS, name):
+        exec(compile(found[block], f"docs/integrations.md:{block}", "exec"), namespace)
     return namespace
 
 
 def test_every_recipe_is_short_and_found() -> None:
     found = recipes()
-    wanted = {"lightning", "hivt-size", "hivt-init", "hivt-fit", "hivt-step", "hivt-terms",
-              "qcnet-init", "qcnet-fit", "qcnet-step", "qcnet-terms", "loop-setup",
-              "lightning-pl"}  # fmt: skip
+    wanted = {"lightning", "hivt-size", "hivt-build", "hivt-init", "hivt-fit", "hivt-step",
+              "hivt-terms", "hivt-pretrained", "qcnet-size", "qcnet-build", "qcnet-init",
+              "qcnet-fit", "qcnet-step", "qcnet-terms", "loop-setup", "lightning-pl",
+              *IMPORT_BLOCKS}  # fmt: skip
     assert wanted | {"loop"} <= set(found)
     assert all(len(code.strip().splitlines()) <= 10 for code in found.values())
 
@@ -118,9 +105,8 @@ class ToyHiVT(nn.Module):
         self.local_encoder = LocalEncoder()
         self.modes = nn.Parameter(torch.randn(3, 1, D))
         self.decoder = MLPDecoder()
-        run("hivt-init", {"self": self, "embed_dim": D, "LongTailObjective": LongTailObjective,
-                          "OutputCapture": OutputCapture, "NUM_SEQUENCES": SCENES,
-                          "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+        self.hparams = SimpleNamespace(num_sequences=SCENES, max_agents=MAX_AGENTS)
+        run("hivt-init", {"self": self, "embed_dim": D})
 
     def forward(self, data: TemporalData) -> torch.Tensor:
         cos, sin = torch.cos(data["rotate_angles"]), torch.sin(data["rotate_angles"])
@@ -135,9 +121,7 @@ class ToyHiVT(nn.Module):
         y_hat = self(data)
         reg_mask = ~data["padding_mask"][:, self.historical_steps :]
         loss = ((y_hat - data.y).norm(dim=-1) * reg_mask).sum() / reg_mask.sum().clamp(min=1)
-        namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
-                     "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("hivt-terms", run("hivt-step", namespace))
+        return run("hivt-terms", run("hivt-step", {"self": self, "data": data, "loss": loss}))
 
 
 def hivt_batches(count: int = 4) -> list[tuple[TemporalData, torch.Tensor]]:
@@ -251,9 +235,8 @@ class ToyQCNet(nn.Module):
         super().__init__()
         self.encoder = QCNetEncoder()
         self.decoder = nn.Linear(D, 12)
-        run("qcnet-init", {"self": self, "hidden_dim": D, "LongTailObjective": LongTailObjective,
-                           "OutputCapture": OutputCapture, "NUM_SCENARIOS": SCENES,
-                           "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+        self.hparams = SimpleNamespace(num_scenarios=SCENES, max_agents=MAX_AGENTS)
+        run("qcnet-init", {"self": self, "hidden_dim": D})
 
     def forward(self, data: HeteroData) -> torch.Tensor:
         scene_enc = self.encoder(data)
@@ -264,9 +247,7 @@ class ToyQCNet(nn.Module):
         pred = self(data)
         target = data["agent"]["target"]
         loss = ((pred - target).norm(dim=-1) * reg_mask).sum() / reg_mask.sum().clamp(min=1)
-        namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
-                     "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("qcnet-terms", run("qcnet-step", namespace))
+        return run("qcnet-terms", run("qcnet-step", {"self": self, "data": data, "loss": loss}))
 
 
 def qcnet_batch(seed: int) -> HeteroData:
@@ -323,8 +304,7 @@ def test_the_plain_loop() -> None:
     dataset = TensorDataset(track[:, :4].flatten(1), track[:, 4:].flatten(1), torch.arange(64))
     namespace = run(
         "loop-setup",
-        {"LongTailObjective": LongTailObjective, "encoder": encoder, "DIM": D,
-         "dataset": dataset, "model": model, "torch": torch},
+        {"encoder": encoder, "DIM": D, "dataset": dataset, "model": model},
     )  # fmt: skip
     namespace["objective"].efc.warmup_epochs, namespace["objective"].efc.recluster_every = 1, 1
     namespace |= {

@@ -17,8 +17,6 @@ from test_integration_recipes import recipes, run
 from thirdparty import checks
 from thirdparty import hivt as real
 
-from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
-
 pytestmark = pytest.mark.slow
 
 if not real.ROOT.exists():
@@ -33,25 +31,29 @@ HIVT = real.load()
 NUM_SEQUENCES = BATCHES * SCENES_PER_BATCH  # seq_id is the CSV file number: max + 1
 
 
+SIZE = {"num_sequences": NUM_SEQUENCES, "max_agents": MAX_AGENTS}  # the hivt-build block's
+
+
 class HiVTWithSAIL(HIVT.HiVT):
     """HiVT with the recipes inserted where the page says: the init block after the
     submodules, the step block after HiVT's own loss (a module-level class, so that
-    ``torch.save(model)`` can pickle it)."""
+    ``torch.save(model)`` can pickle it). The index space comes from the hyper-parameters
+    alone, as in a new process."""
 
     def __init__(self, **hparams: object) -> None:
         super().__init__(**hparams)
-        run("hivt-init", {"self": self, "embed_dim": hparams["embed_dim"],
-                          "LongTailObjective": LongTailObjective, "OutputCapture": OutputCapture,
-                          "NUM_SEQUENCES": NUM_SEQUENCES, "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+        run("hivt-init", {"self": self, "embed_dim": hparams["embed_dim"]})
 
     def recipe_step(self, data: object, batch_idx: int) -> dict[str, object]:
         loss = HIVT.HiVT.training_step(self, data, batch_idx)
-        namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
-                     "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("hivt-terms", run("hivt-step", namespace))
+        return run("hivt-terms", run("hivt-step", {"self": self, "data": data, "loss": loss}))
 
     def training_step(self, data: object, batch_idx: int) -> torch.Tensor:
         return self.recipe_step(data, batch_idx)["loss"]
+
+
+def with_sail() -> torch.nn.Module:
+    return real.build(HIVT, HiVTWithSAIL, **SIZE)
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +80,7 @@ def fitted(model: torch.nn.Module, loader: object) -> torch.nn.Module:
 @pytest.fixture(scope="module")
 def model(loader: object) -> torch.nn.Module:
     torch.manual_seed(0)
-    return fitted(real.build(HIVT, HiVTWithSAIL), loader)
+    return fitted(with_sail(), loader)
 
 
 def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batches: list) -> None:
@@ -99,14 +101,14 @@ def test_the_objective_survives_checkpoints_and_copies(
     def fuses_with_its_own_heads(other: torch.nn.Module) -> None:
         assert other.decoder.fuse.__self__ is other.objective
 
-    checks.check_copies(model, lambda: real.build(HIVT, HiVTWithSAIL), batches,
+    checks.check_copies(model, with_sail, batches,
                         each_copy=fuses_with_its_own_heads)  # fmt: skip
 
 
 def test_the_lightning_recipe_on_the_real_hivt(loader: object, tmp_path: Path) -> None:
     torch.manual_seed(0)
     assert "pytorch_lightning" in recipes()["lightning-pl"]
-    checks.lightning_recipe(run, fitted(real.build(HIVT, HiVTWithSAIL), loader), loader, tmp_path)
+    checks.lightning_recipe(run, fitted(with_sail(), loader), loader, tmp_path)
 
 
 def test_the_view_of_the_unchanged_history_is_hivts_own_processing(batches: list) -> None:
@@ -124,3 +126,77 @@ def test_the_view_of_the_unchanged_history_is_hivts_own_processing(batches: list
     assert view is not data and view["x"] is not data["x"]
     with pytest.raises(ValueError, match="view must hold"):
         hivt_view(data, same._replace(traj=same.traj[:, :10], valid=same.valid[:, :10]))
+
+
+def test_the_size_travels_in_the_hyperparameters(loader: object, tmp_path: Path) -> None:
+    """The hivt-build block: the constants are hyper-parameters, saved in the checkpoint, so
+    ``load_from_checkpoint`` rebuilds the same index space without them."""
+    import argparse
+
+    import pytorch_lightning as pl
+
+    sized = run("hivt-size", {"train_loader": loader})
+    namespace = {"HiVT": HiVTWithSAIL, "args": argparse.Namespace(**real.HPARAMS), **sized}
+    with real.patched_metrics(HIVT):
+        model = run("hivt-build", namespace)["model"]
+    assert (model.hparams.num_sequences, model.hparams.max_agents) == (
+        sized["NUM_SEQUENCES"],
+        sized["MAX_AGENTS"],
+    )
+    assert model.objective.efc.bank.shape[0] == sized["NUM_SEQUENCES"] * sized["MAX_AGENTS"]
+    fitted(model, loader)
+    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, logger=False,
+                         enable_progress_bar=False, enable_model_summary=False,
+                         enable_checkpointing=False, default_root_dir=tmp_path)  # fmt: skip
+    trainer.fit(model, loader)
+    trainer.save_checkpoint(tmp_path / "sail.ckpt")
+    with real.patched_metrics(HIVT):
+        restored = HiVTWithSAIL.load_from_checkpoint(tmp_path / "sail.ckpt")
+    assert restored.hparams.max_agents == sized["MAX_AGENTS"]
+    for key, value in model.objective.state_dict().items():
+        torch.testing.assert_close(restored.objective.state_dict()[key], value, msg=key)
+
+
+@pytest.fixture(scope="module")
+def pretrained(loader: object, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A checkpoint saved by the unmodified HiVT's own Lightning training (one step)."""
+    import pytorch_lightning as pl
+
+    torch.manual_seed(1)
+    plain = real.build(HIVT)
+    folder = tmp_path_factory.mktemp("pretrained")
+    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, logger=False,
+                         enable_progress_bar=False, enable_model_summary=False,
+                         enable_checkpointing=False, default_root_dir=folder)  # fmt: skip
+    trainer.fit(plain, loader)
+    trainer.save_checkpoint(folder / "hivt.ckpt")
+    return folder / "hivt.ckpt"
+
+
+def test_sail_starts_from_a_checkpoint_of_the_unmodified_hivt(pretrained: Path) -> None:
+    saved = torch.load(pretrained, map_location="cpu", weights_only=False)["state_dict"]
+    torch.manual_seed(2)
+    model = with_sail()
+    with pytest.raises(RuntimeError, match="decoder"):  # why the call exists
+        model.load_state_dict(saved)
+    sail_before = {name: module.state_dict() for name, module in
+                   (("augmenter", model.augmenter), ("normalizer", model.normalizer))}  # fmt: skip
+    heads_before = model.objective.attribute_head.state_dict()
+    fresh = run("hivt-pretrained", {"model": model, "CHECKPOINT": pretrained})["fresh"]
+    state = model.state_dict()
+    for name, value in saved.items():  # every tensor of the checkpoint landed
+        where = (
+            name.replace("decoder.", "decoder.decoder.", 1) if name.startswith("decoder.") else name
+        )
+        torch.testing.assert_close(state[where], value, rtol=0, atol=0, msg=name)
+    assert len(saved) + len(fresh) == len(state)
+    assert all(name.split(".")[0] in ("objective", "augmenter", "normalizer") for name in fresh)
+    # the momentum copy starts from the loaded encoder; SAIL's own modules stay fresh
+    online = model.local_encoder.state_dict()
+    for name, value in model.objective.key_encoder.target.state_dict().items():
+        torch.testing.assert_close(value, online[name], rtol=0, atol=0, msg=name)
+    for name, value in heads_before.items():
+        torch.testing.assert_close(model.objective.attribute_head.state_dict()[name], value)
+    for module, before in sail_before.items():
+        for name, value in before.items():
+            torch.testing.assert_close(getattr(model, module).state_dict()[name], value)

@@ -17,8 +17,6 @@ from test_integration_recipes import run
 from thirdparty import checks
 from thirdparty import qcnet as real
 
-from longtail_contrast import LongTailObjective, OutputCapture, agent_indices
-
 pytestmark = pytest.mark.slow
 
 if not real.ROOT.exists():
@@ -31,23 +29,27 @@ QCNET = real.load()
 NUM_SCENARIOS = BATCHES * SCENES_PER_BATCH  # the scene_index added to each sample: max + 1
 
 
+SIZE = {"num_scenarios": NUM_SCENARIOS, "max_agents": MAX_AGENTS}  # the qcnet-build block's
+
+
 class QCNetWithSAIL(QCNET.QCNet):
-    """QCNet with the recipes inserted where the page says (module level: picklable)."""
+    """QCNet with the recipes inserted where the page says (module level: picklable); the
+    index space from the hyper-parameters alone."""
 
     def __init__(self, **hparams: object) -> None:
         super().__init__(**hparams)
-        run("qcnet-init", {"self": self, "hidden_dim": hparams["hidden_dim"],
-                           "LongTailObjective": LongTailObjective, "OutputCapture": OutputCapture,
-                           "NUM_SCENARIOS": NUM_SCENARIOS, "MAX_AGENTS": MAX_AGENTS})  # fmt: skip
+        run("qcnet-init", {"self": self, "hidden_dim": hparams["hidden_dim"]})
 
     def recipe_step(self, data: object, batch_idx: int) -> dict[str, object]:
         loss = QCNET.QCNet.training_step(self, data, batch_idx)
-        namespace = {"self": self, "data": data, "loss": loss, "torch": torch,
-                     "agent_indices": agent_indices, "MAX_AGENTS": MAX_AGENTS}  # fmt: skip
-        return run("qcnet-terms", run("qcnet-step", namespace))
+        return run("qcnet-terms", run("qcnet-step", {"self": self, "data": data, "loss": loss}))
 
     def training_step(self, data: object, batch_idx: int) -> torch.Tensor:
         return self.recipe_step(data, batch_idx)["loss"]
+
+
+def with_sail() -> torch.nn.Module:
+    return QCNetWithSAIL(**real.HPARAMS, **SIZE)
 
 
 @pytest.fixture(scope="module")
@@ -63,7 +65,7 @@ def fitted(model: torch.nn.Module, loader: object) -> torch.nn.Module:
 @pytest.fixture(scope="module")
 def model(loader: object) -> torch.nn.Module:
     torch.manual_seed(0)
-    return fitted(QCNetWithSAIL(**real.HPARAMS), loader)
+    return fitted(with_sail(), loader)
 
 
 def test_every_term_trains_the_real_encoder(model: torch.nn.Module, loader: object) -> None:
@@ -74,13 +76,13 @@ def test_the_objective_survives_checkpoints_and_copies(
     model: torch.nn.Module, loader: object
 ) -> None:
     # QCNet's classes pickle by their module names, which HiVT shares
-    checks.check_copies(model, lambda: QCNetWithSAIL(**real.HPARAMS), list(loader),
+    checks.check_copies(model, with_sail, list(loader),
                         pickling=lambda: real.registered(QCNET))  # fmt: skip
 
 
 def test_the_lightning_recipe_on_the_real_qcnet(loader: object, tmp_path: Path) -> None:
     torch.manual_seed(0)
-    checks.lightning_recipe(run, fitted(QCNetWithSAIL(**real.HPARAMS), loader), loader, tmp_path)
+    checks.lightning_recipe(run, fitted(with_sail(), loader), loader, tmp_path)
 
 
 def test_the_view_keeps_qcnets_fields_consistent(loader: object) -> None:
@@ -105,3 +107,24 @@ def test_the_view_keeps_qcnets_fields_consistent(loader: object) -> None:
     torch.testing.assert_close(view["heading"][:, 1:h][both], agent["heading"][:, 1:h][both],
                                atol=1e-4, rtol=1e-4)  # fmt: skip
     assert agent["position"].data_ptr() != view["position"].data_ptr()  # a copy
+
+
+def test_the_size_travels_in_the_hyperparameters(loader: object) -> None:
+    """The qcnet-size and qcnet-build blocks on QCNet's own batches; the pretrained block's
+    call maps a checkpoint of the unmodified QCNet onto it."""
+    import argparse
+
+    from longtail_contrast.integrations.pretrained import load_pretrained
+
+    dataset = [scene for batch in loader for scene in batch.to_data_list()]
+    sized = run("qcnet-size", {"train_dataset": dataset, "train_loader": loader})
+    assert sized["NUM_SCENARIOS"] == NUM_SCENARIOS and sized["MAX_AGENTS"] == MAX_AGENTS
+    namespace = {"QCNet": QCNetWithSAIL, "args": argparse.Namespace(**real.HPARAMS), **sized}
+    model = run("qcnet-build", namespace)["model"]
+    assert model.hparams.num_scenarios * model.hparams.max_agents == len(model.objective.efc.bank)
+    torch.manual_seed(1)
+    saved = QCNET.QCNet(**real.HPARAMS).state_dict()
+    fresh = load_pretrained(model, saved)
+    state = model.state_dict()
+    assert all(torch.equal(state[name], value) for name, value in saved.items())
+    assert len(saved) + len(fresh) == len(state)
