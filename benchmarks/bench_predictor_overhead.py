@@ -281,13 +281,14 @@ def main() -> None:
         return lambda: train_step(p, model, optimizer, batch)
 
     print(f"{p.size}, {args.scenes} scenes x {args.agents} agents, {args.threads} threads")
-    times, memory = {}, {}
+    times, memory = {}, {}  # kind → (its median, the median of the steps alone beside it)
     for kind in ("full", "key"):
-        times[kind], alone = interleaved_medians(step(kind), step("alone"), repeats=args.repeats)
-        times.setdefault("alone", []).append(alone)
-        print(f"training step: {KINDS[kind]} {1e3 * times[kind]:.0f} ms | alone "
-              f"{1e3 * alone:.0f} ms | ratio {times[kind] / alone:.2f}", flush=True)  # fmt: skip
-    times["alone"] = sum(times["alone"]) / 2
+        ours, alone = interleaved_medians(step(kind), step("alone"), repeats=args.repeats)
+        times[kind] = (ours, alone)
+        print(f"training step: {KINDS[kind]} {1e3 * ours:.0f} ms | alone "
+              f"{1e3 * alone:.0f} ms | ratio {ours / alone:.2f}", flush=True)  # fmt: skip
+    alones = [alone for _, alone in times.values()]
+    times["alone"] = (sum(alones) / len(alones),) * 2
     for kind in KINDS:
         memory[kind] = measured_memory(kind, args)
         print(f"peak memory of a step: {KINDS[kind]} {memory[kind][0]:.0f} MiB", flush=True)
@@ -323,13 +324,15 @@ def main() -> None:
         write(args, p, times, memory, part_times)
 
 
-def write(args: argparse.Namespace, p: Predictor, times: dict[str, float],
+def write(args: argparse.Namespace, p: Predictor, times: dict[str, tuple[float, float]],
           memory: dict[str, tuple[float, float]], parts: dict[str, float]) -> None:  # fmt: skip
     """The Markdown tables at ``args.out`` and the bar chart of the parts beside it."""
-    alone, (alone_memory, _) = times["alone"], memory["alone"]
+    alone, (alone_memory, _) = times["alone"][0], memory["alone"]
     lines = [
         f"{p.size}, one batch of {args.scenes} synthetic scenes × {args.agents} vehicles; "
-        f"{args.threads} threads, medians of {args.repeats} steps; {cpu_name()}; commit "
+        f"{args.threads} threads, medians of {args.repeats} steps, each configuration "
+        f"alternately with {p.name} alone (its row: the mean of those medians; each ratio "
+        f"against the steps beside it); {cpu_name()}; commit "
         f"`{commit()}` (`benchmarks/bench_predictor_overhead.py --predictor {args.predictor}`).",
         "",
         f"| Step | Time | vs {p.name} alone | Peak memory of a step | vs {p.name} alone |",
@@ -337,8 +340,8 @@ def write(args: argparse.Namespace, p: Predictor, times: dict[str, float],
     ]
     for kind, label in KINDS.items():
         label = f"{p.name} alone" if kind == "alone" else label
-        t, (peak, _) = times[kind], memory[kind]
-        lines.append(f"| {label} | {1e3 * t:,.0f} ms | {t / alone:.2f}× | {peak:,.0f} MiB | "
+        (t, beside), (peak, _) = times[kind], memory[kind]
+        lines.append(f"| {label} | {1e3 * t:,.0f} ms | {t / beside:.2f}× | {peak:,.0f} MiB | "
                      f"{peak / alone_memory:.2f}× |")  # fmt: skip
     lines += [
         "",
