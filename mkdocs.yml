@@ -47,9 +47,11 @@ exclude_docs: |
   results/study_tables.md
   results/study_selection.md
   results/study_epochs.md
+  results/study_headline.md
   results/predictor_accuracy.md
   performance/predictor_tables.md
   performance/predictor/*
+  performance/overhead/*.md
 
 nav:
   - Home: index.md

@@ -4,8 +4,9 @@
 ``docs/performance/predictor/`` (of `profile_run.py`, `bench_sail_training.py` and
 `bench_sail_inference.py`, run side by side on two commits, each file named
 ``KIND_COMMIT[_RUN].txt``) and writes ``docs/performance/predictor_tables.md``, whose sections
-the page includes; ``tests/docs/test_generated.py`` fails when the committed tables differ
-from what this writes. Nothing is timed here.
+the page includes, and the bar chart ``predictor_throughput.png`` beside it;
+``tests/docs/test_generated.py`` fails when the committed tables differ from what this writes.
+Nothing is timed here.
 """
 
 from __future__ import annotations
@@ -68,8 +69,8 @@ def phase_table(kind: str, merge: dict[str, tuple[str, ...]] | None = None) -> s
     return "\n".join(lines) + "\n"
 
 
-def throughput_table() -> str:
-    """Samples/s per batch size, each commit's own training benchmark, and their ratio."""
+def throughput() -> dict[str, dict[tuple[int, str], int]]:
+    """Commit → (batch, configuration) → samples/s, each commit's own training benchmark."""
     measured: dict[str, dict[tuple[int, str], int]] = {}
     for commit in (BEFORE, AFTER):
         rows: dict[tuple[int, str], int] = {}
@@ -80,6 +81,12 @@ def throughput_table() -> str:
                 rows[batch, match["label"]] = int(match["full"])
                 rows.setdefault((batch, "plain predictor"), int(match["plain"]))
         measured[commit] = rows
+    return measured
+
+
+def throughput_table() -> str:
+    """Samples/s per batch size, each commit's own training benchmark, and their ratio."""
+    measured = throughput()
     lines = [f"| Batch | | `{BEFORE}` | `{AFTER}` | ratio |", "| --- | --- | ---: | ---: | ---: |"]
     for key, before in measured[BEFORE].items():
         after = measured[AFTER][key]
@@ -88,6 +95,30 @@ def throughput_table() -> str:
             f"{after / before:.2f}× |"
         )
     return "\n".join(lines) + "\n"
+
+
+def plot_throughput(path: Path) -> Path:
+    """The throughput table as grouped bars: per (batch, configuration), both commits."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    measured = throughput()
+    keys = list(measured[BEFORE])
+    figure, axis = plt.subplots(figsize=(7.5, 3.2))
+    for offset, commit in ((-0.2, BEFORE), (0.2, AFTER)):
+        values = [measured[commit][key] for key in keys]
+        axis.bar([i + offset for i in range(len(keys))], values, width=0.4, label=commit)
+    axis.set_xticks(range(len(keys)), [f"{label}\nbatch {b}" for b, label in keys], fontsize=7)
+    axis.set_ylabel("training samples/s")
+    axis.set_title("The reference predictor's training step, side by side", fontsize=10)
+    axis.legend(title="commit", fontsize=8)
+    axis.grid(axis="y", alpha=0.3)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
 
 
 def bf16_table() -> str:
@@ -154,6 +185,8 @@ def tables() -> str:
 def main() -> None:
     TABLES.write_text(tables())
     print(f"wrote {TABLES.relative_to(ROOT)}", file=sys.stderr)
+    plot = plot_throughput(TABLES.parent / "predictor_throughput.png")
+    print(f"wrote {plot.relative_to(ROOT)}", file=sys.stderr)
 
 
 if __name__ == "__main__":
