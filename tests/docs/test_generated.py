@@ -100,3 +100,16 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     )
     assert converged.samples_per_epoch is None and "one whole pass" in study
     assert (converged.warmup_epochs, converged.recluster_every) == (2, 1)  # 24·10/120, 24·5/120
+
+
+def test_the_readme_quotes_the_study_headline() -> None:
+    """Every change with its interval in the README's tail paragraph is a cell of the
+    generated headline (the README cannot drift from the committed study)."""
+    import re
+
+    readme = (ROOT / "README.md").read_text()
+    paragraph = readme[readme.index("**What SAIL buys on the tail") :].split("\n\n")[0]
+    quoted = re.findall(r"[-+]\d+\.\d % \[[-+]\d+\.\d, [-+]\d+\.\d\]", paragraph)
+    headline = (DOCS / "results" / "study_headline.md").read_text()
+    assert len(quoted) >= 6
+    assert [q for q in quoted if q not in headline] == []
