@@ -52,6 +52,8 @@ exclude_docs: |
   performance/predictor_tables.md
   performance/predictor/*
   performance/overhead/*.md
+  performance/component_tables.md
+  performance/components/*
 
 nav:
   - Home: index.md
