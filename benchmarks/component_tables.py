@@ -21,7 +21,7 @@ TABLES = ROOT / "docs" / "performance" / "component_tables.md"
 
 _REPORT = re.compile(
     r"^(?P<name>.+?): ours (?P<ours>[\d.]+) ms \| (?P<baseline>.+?) (?P<theirs>[\d.]+) ms \| "
-    r"ratio (?P<ratio>[\d.]+) \(bar (?P<bar>[^)]*)\)$"
+    r"ratio (?P<ratio>[\d.]+) \(bar (?P<bar>.*)\)$"
 )
 
 

@@ -33,6 +33,19 @@ def test_the_performance_tables_are_the_committed_measurements() -> None:
     assert (DOCS / "performance" / "predictor_tables.md").read_text() == tables.tables()
 
 
+def test_the_component_tables_are_the_committed_benchmark_outputs() -> None:
+    spec = importlib.util.spec_from_file_location(
+        "component_tables", ROOT / "benchmarks" / "component_tables.py"
+    )
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    text = module.tables()
+    assert (DOCS / "performance" / "component_tables.md").read_text() == text
+    for name in ("amcl", "fdcl", "efc", "efc_scale", "attributes", "augment"):
+        assert f"[start:{name}]" in text, name  # every section the pages include
+    assert text.count("| **") >= 12  # the comparison lines became table rows
+
+
 def test_the_accuracy_tables_are_the_committed_runs() -> None:
     expected = _section(
         "equal",
