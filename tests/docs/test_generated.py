@@ -126,3 +126,40 @@ def test_the_readme_quotes_the_study_headline() -> None:
     headline = (DOCS / "results" / "study_headline.md").read_text()
     assert len(quoted) >= 6
     assert [q for q in quoted if q not in headline] == []
+
+
+def test_the_counts_quoted_on_the_results_pages_are_the_committed_runs() -> None:
+    """Window counts and step counts in the pages' prose, against the committed results and
+    the code that made them."""
+    import torch
+
+    from examples.sail.studies.eth_ucy_runs import Budget
+    from examples.sail.studies.synthetic import SyntheticBudget
+    from examples.sail.training.trainer import TrainConfig
+    from longtail_contrast.attributes import tail_subsets
+
+    results, study = (DOCS / "results" / n for n in ("eth_ucy.md", "study.md"))
+    results, study = results.read_text(), study.read_text()
+    sizes = {}
+    for scene in ("eth", "hotel"):
+        test = torch.load(RESULTS / "eth_ucy_modes" / scene / "baselines.pt", weights_only=False)
+        fde = test["cv1"][1]
+        sizes[scene] = (len(fde), int(tail_subsets(fde, (1,))["Top 1%"].sum()))
+    assert sizes == {"eth": (364, 4), "hotel": (1197, 12)}
+    assert (
+        "ETH's test split has 364 windows, so its Top 1 % is 4 windows, and\n  HOTEL's is 12"
+        in results
+    )
+    half = Budget()
+    steps = half.epochs * half.samples_per_epoch // TrainConfig.batch_size
+    assert steps == 512 and results.count("512 steps") == 3
+    assert 3 * steps == 1536 and "24 epochs (1,536 steps per run)" in results
+    world = SyntheticBudget()
+    assert (world.scene_seconds, world.epochs, world.samples_per_epoch) == (160.0, 8, 4096)
+    assert (world.warmup_epochs, world.recluster_every) == (2, 1)
+    assert (
+        "160 s scenes" in study
+        and "8\n  epochs of 4,096 samples, warm-up 2, re-clustering every epoch" in study
+    )
+    labels = torch.load(RESULTS / "synthetic" / "baselines.pt", weights_only=False)["labels"]
+    assert len(labels) == 10947 and "(10,947 samples)" in study
