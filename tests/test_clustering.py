@@ -770,3 +770,29 @@ def test_a_checkpoint_from_before_sharding_loads_as_one_whole_bank() -> None:
     restored.load_state_dict(old)
     assert torch.equal(restored.labels(torch.arange(6)), efc.labels(torch.arange(6)))
     assert restored.assignments.dtype == torch.int32
+
+
+@pytest.mark.parametrize(
+    ("bank_dtype", "expected"),
+    [(torch.float32, "faiss"), (torch.float16, "torch"), (torch.bfloat16, "torch")],
+)
+def test_auto_keeps_a_low_precision_bank_the_only_copy(
+    bank_dtype: torch.dtype, expected: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``backend="auto"`` in one process on the CPU: faiss (a float32 copy of the rows) for a
+    float32 bank only; a float16 or bfloat16 bank goes the chunked torch way."""
+    from longtail_contrast import clustering
+
+    used = []
+    for name in ("kmeans_faiss", "lloyd"):
+        original = getattr(clustering, name)
+
+        def spy(*args: object, _name: str = name, _original: object = original) -> object:
+            used.append(_name)
+            return _original(*args)  # type: ignore[operator]
+
+        monkeypatch.setattr(clustering, name, spy)
+    features, _, _ = make_blobs(EQUAL_SIZES, dim=4, seed=0)
+    efc = clustered(features, backend="auto", num_clusters=5, bank_dtype=bank_dtype)
+    assert used == [{"faiss": "kmeans_faiss", "torch": "lloyd"}[expected]]
+    assert int(efc.cluster_sizes.sum()) == sum(EQUAL_SIZES)

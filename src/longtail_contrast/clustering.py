@@ -54,7 +54,9 @@ class EvolvingFeatureClustering(nn.Module):
         otherwise subsample to 256 points per centroid), on a float32 copy of them, in one
         process. ``"torch"``: Lloyd's algorithm in torch on the bank's device, in chunks
         (no float32 copy of a float16 bank), distributed over the ranks of a sharded bank.
-        ``"auto"``: torch for a sharded or CUDA bank, faiss otherwise.
+        ``"auto"``: torch for a sharded, CUDA or non-float32 bank (a float16 or bfloat16 bank
+        stays the only copy: the chunked torch path holds the bank plus a bounded working
+        set, where faiss would add a float32 copy and more), faiss otherwise.
     niter : int
         k-means iterations.
     n_init : int
@@ -375,7 +377,8 @@ class EvolvingFeatureClustering(nn.Module):
         num = min(self.num_clusters, points.total)
         backend = self.backend
         if backend == "auto":
-            backend = "torch" if self.sharded or points.device.type == "cuda" else "faiss"
+            bounded = self.sharded or points.device.type == "cuda"
+            backend = "torch" if bounded or self.bank.dtype != torch.float32 else "faiss"
         generator = torch.Generator(device=points.device).manual_seed(self.seed)
         best: tuple[Tensor, Tensor] | None = None
         best_inertia = math.inf
