@@ -25,7 +25,12 @@ BOXES = {  # name: (x, y, text, colour)
     "second": (5.2, 1.5, "encoder again (online)\nFDCL's second view", ADDED),
     "key": (5.2, 0.3, "momentum copy\nobjective.key(view)\nAMCL's key", STATE),
     "heads": (2.6, 4.5, "attribute heads\n(objective.fuse)", STATE),
-    "objective": (7.8, 1.2, "LongTailObjective (and y)\nL_attr, AMCL (queue),\nEFC (bank, clusters), FDCL", STATE),
+    "objective": (
+        7.8,
+        1.2,
+        "LongTailObjective (and y)\nL_attr, AMCL (queue),\nEFC (bank, clusters), FDCL",
+        STATE,
+    ),
     "loss": (10.4, 2.1, "loss = L_task\n+ terms['loss']\n+ policy loss", ADDED),
 }
 ARROWS = [
@@ -60,9 +65,9 @@ def main() -> None:
     axis.text(7.8, 0.35, "LongTailCallback / your loop:\nobjective.step(progress) after each\n"
               "optimiser step (EMA), on_epoch_end\n(EFC re-clustering)", fontsize=7.5,
               va="center")  # fmt: skip
-    for colour, label, x in ((OWN, "the predictor's own step", 0.0),
-                             (ADDED, "the recipe's lines", 2.6),
-                             (STATE, "the objective's state (in the checkpoint)", 5.2)):  # fmt: skip
+    legend = ((OWN, "the predictor's own step", 0.0), (ADDED, "the recipe's lines", 2.6),
+              (STATE, "the objective's state (in the checkpoint)", 5.2))  # fmt: skip
+    for colour, label, x in legend:
         axis.add_patch(plt.Rectangle((x, 5.75), 0.3, 0.25, facecolor=colour, edgecolor="#555"))
         axis.text(x + 0.4, 5.87, label, fontsize=8, va="center")
     axis.set_xlim(-0.2, 12.7)

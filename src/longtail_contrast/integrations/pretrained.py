@@ -33,13 +33,15 @@ def _original_names(model: nn.Module) -> tuple[dict[str, str], list[str]]:
 
     The original name of a tensor inside a `FusedDecoder` at ``path`` drops the wrapper's
     ``decoder.`` level (``decoder.decoder.w`` was HiVT's ``decoder.w``)."""
-    added, fused = [], []
+    added: list[str] = []
+    fused: list[str] = []
     for path, module in model.named_modules():
         if _is_added(module) and not any(path.startswith(p + ".") for p in added if p):
             added.append(path)
         elif isinstance(module, FusedDecoder):
             fused.append(path)
-    original, fresh = {}, []
+    original: dict[str, str] = {}
+    fresh: list[str] = []
     for name in model.state_dict():
         if any(p == "" or name.startswith(p + ".") for p in added):
             fresh.append(name)
