@@ -8,7 +8,10 @@ configuration clusters the same rows. Printed per configuration: the re-clusteri
 above what the process held before (the bank and the interpreter) as a multiple of the bank's
 bytes, and a digest of the labels, which must be the same everywhere. faiss (`faiss.Kmeans` on a
 float32 copy, from the same k-means++ seeds, 20 iterations) is timed on the same rows in the
-single process; its float32 copy is counted in its memory.
+single process; its float32 copy is counted in its memory. Last, the user's path in a fresh
+process: the defaults but ``bank_dtype=torch.float16``, the bank filled through ``update`` in
+chunks of 500,000 rows, then ``step``, with its peak resident memory counted from before the
+bank was allocated.
 """
 
 from __future__ import annotations
@@ -113,6 +116,40 @@ def rank_main(rank: int, world: int, rows: int, dim: int, folder: str) -> None:
     Path(folder, f"rank{rank}.json").write_text(json.dumps(result))
 
 
+def user_path_main(_: int, rows: int, dim: int, threads: int, folder: str) -> None:
+    """(In a fresh process) the path a user takes: the defaults but ``bank_dtype=float16``
+    (``backend="auto"``), the bank filled through `update` in chunks of 500,000 rows, then
+    `step`; the re-clustering's seconds and the peak resident memory through `step`, counted
+    from before the bank was allocated."""
+    torch.set_num_threads(threads)
+    before = _resident()
+    efc = EvolvingFeatureClustering(rows, dim, num_clusters=CLUSTERS, warmup_epochs=1,
+                                    niter=NITER, bank_dtype=torch.float16)  # fmt: skip
+    # the same rows as every other configuration (`fill`), handed to `update` in chunks
+    centres = 4 * torch.randn(CLUSTERS, dim, generator=torch.Generator().manual_seed(0))
+    shares = torch.tensor([2.0**-c for c in range(CLUSTERS)])
+    for first in range(0, rows, 500_000):
+        chunks = []
+        for start in range(first, min(rows, first + 500_000), GENERATION_ROWS):
+            generator = torch.Generator().manual_seed(1 + start // GENERATION_ROWS)
+            count = min(GENERATION_ROWS, rows - start)
+            truth = torch.multinomial(shares, count, replacement=True, generator=generator)
+            chunks.append(centres[truth] + torch.randn(count, dim, generator=generator))
+        features = torch.cat(chunks)
+        efc.update(features, torch.arange(first, first + len(features)))
+    del chunks, features
+    with PeakMemory() as memory:
+        start = time.perf_counter()
+        assert efc.step(1)
+        seconds = time.perf_counter() - start
+    bank = efc.bank.numel() * efc.bank.element_size()
+    digest = hashlib.sha256(efc.assignments.numpy().tobytes()).hexdigest()[:16]
+    result = {"seconds": seconds, "bank_gib": bank / 2**30, "labels": digest,
+              "peak_gib": (memory.peak - before) / 2**30,
+              "sizes": str(efc.cluster_sizes.tolist())}  # fmt: skip
+    Path(folder, "user.json").write_text(json.dumps(result))
+
+
 def line(name: str, result: dict) -> str:
     return (
         f"{name}: {result['seconds']:.1f} s, bank {result['bank_gib']:.2f} GiB per process, "
@@ -134,6 +171,17 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:  # 2 ranks first, before this process grows
         torch.multiprocessing.spawn(rank_main, args=(2, args.rows, args.dim, folder), nprocs=2)
         ranks = [json.loads(Path(folder, f"rank{r}.json").read_text()) for r in range(2)]
+        spawn_args = (args.rows, args.dim, args.threads, folder)
+        torch.multiprocessing.spawn(user_path_main, args=spawn_args, nprocs=1)
+        user = json.loads(Path(folder, "user.json").read_text())
+    allowed = 1.5 * user["bank_gib"] + 1.0
+    print(
+        f"default path (update in chunks of 500,000, then step; backend='auto'), "
+        f"{args.threads} threads: {user['seconds']:.1f} s, peak through step "
+        f"{user['peak_gib']:.2f} GiB above the process before the bank (goal <= 1.5x the bank "
+        f"+ 1 GiB = {allowed:.2f} GiB), labels {user['labels']} {user['sizes']}",
+        flush=True,
+    )
 
     torch.set_num_threads(args.threads)
     efc = make(args.rows, args.dim)
