@@ -22,7 +22,7 @@ from ..checks import (
 from ._mining import Workspace, hardest_similarities, selected_similarity
 from ._unit import unit_vectors
 
-__all__ = ["AMCLLoss", "NegativeQueue"]
+__all__ = ["AMCLLoss", "NegativeQueue", "amcl_loss"]
 
 
 class NegativeQueue(LoadsWhole):
