@@ -20,6 +20,7 @@ from longtail_contrast import (
     AMCLLoss,
     AttributeGuidedAugmenter,
     AttributeHeads,
+    CosineMomentumSchedule,
     EvolvingFeatureClustering,
     FDCLLoss,
     LongTailObjective,
@@ -34,6 +35,7 @@ from longtail_contrast.attributes import (
     CategoryThresholds,
     collision_risk,
     prediction_error,
+    state_category,
     state_complexity,
     tail_mask,
     tail_subsets,
@@ -175,6 +177,18 @@ REFUSED: list[tuple[str, Callable[[], object], type[Exception], str]] = [
         "^view must be a floating tensor",
     ),
     (
+        "state_category thresholds dict",
+        lambda: state_category(trajectories(), 0.5, thresholds={"min_speed": 1.0}),  # type: ignore[arg-type]
+        TypeError,
+        r"^thresholds must be a CategoryThresholds, got dict \(for some values changed",
+    ),
+    (
+        "format_table precision -1",
+        lambda: metrics.format_table({"A": {"All": {"minADE": 1.0, "minFDE": 2.0}}}, precision=-1),
+        ValueError,
+        "^precision must be an integer >= 0, got -1",
+    ),
+    (
         "objective NaN view",
         lambda: objective()(torch.randn(4, 8), torch.arange(4), view=torch.full((4, 8), NAN)),
         ValueError,
@@ -232,6 +246,11 @@ META_ENTRY_POINTS: dict[str, Callable[[], object]] = {
     "min_ade": lambda: metrics.min_ade(meta(4, 2, 5, 2), meta(4, 5, 2)),
     "agent_indices": lambda: agent_indices(
         torch.zeros(3, dtype=torch.long, device="meta"), torch.tensor([0]), 4
+    ),
+    "CosineMomentumSchedule": lambda: CosineMomentumSchedule(base=meta()),
+    "CosineMomentumSchedule(progress)": lambda: CosineMomentumSchedule()(meta()),
+    "sampler labels_fn": lambda: list(
+        PseudoLabelBalancedSampler(lambda: torch.zeros(3, dtype=torch.long, device="meta"), 3)
     ),
 }
 

@@ -25,6 +25,7 @@ def check_real(name: str, value: float | Tensor) -> float:
     if isinstance(value, Tensor):
         if value.numel() != 1 or value.dtype == torch.bool or value.is_complex():
             raise TypeError(f"{name} must be a real number, got {describe(value)}")
+        check_not_meta(name, value)
         return float(value.item())
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise TypeError(f"{name} must be a real number, got {value!r:.80}")

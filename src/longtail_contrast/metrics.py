@@ -286,6 +286,7 @@ def format_table(
     """
     if not rows:
         raise ValueError("rows must hold at least one table")
+    precision = check_count("precision", precision, minimum=0)
     columns = list(next(iter(rows.values())).keys())
     lines = [
         "| Model | " + " | ".join(columns) + " |",

@@ -10,7 +10,7 @@ from torch import Tensor
 from torch.utils.data import Sampler
 
 from . import distributed
-from .checks import check_count
+from .checks import check_count, check_not_meta
 
 __all__ = ["PseudoLabelBalancedSampler"]
 
@@ -100,6 +100,7 @@ class PseudoLabelBalancedSampler(Sampler[int]):
             or labels.dtype == torch.bool
         ):
             raise TypeError(f"labels_fn must return an integer tensor, got {labels!r:.80}")
+        check_not_meta("labels_fn's labels", labels)
         if labels.shape != (self.num_samples,):
             raise ValueError(
                 f"labels_fn must return ({self.num_samples},), got {tuple(labels.shape)}"

@@ -112,6 +112,11 @@ def state_category(
     """
     check_positions("pos", pos, "(N, T, 2)", 3)
     dt = check_dt(dt)
+    if not isinstance(thresholds, CategoryThresholds):
+        raise TypeError(
+            f"thresholds must be a CategoryThresholds, got {type(thresholds).__name__} (for "
+            "some values changed: CategoryThresholds(min_speed=1.0, ...))"
+        )
     n, steps, _ = pos.shape
     valid = check_valid("valid", valid, (n, steps), pos.device)
     pos = pos.to(compute_dtype(pos))
