@@ -78,3 +78,15 @@ def test_connected_zero_reaches_every_tensor() -> None:
     assert float(zero.detach()) == 0.0
     zero.backward()
     assert torch.equal(a.grad, torch.zeros(3)) and torch.equal(b.grad, torch.zeros(2, 2))
+
+
+def test_connected_zero_stays_zero_where_the_finite_entries_sum_past_float32() -> None:
+    """Entries near float32's maximum sum to inf (and ``sum() * 0`` to NaN): the zero reads
+    only each tensor's first entry, so it stays 0 with a zero gradient."""
+    big = torch.full((4,), 3e38, requires_grad=True)
+    assert not bool(torch.isfinite(big.detach().sum()))  # the case: the sum overflows
+    other = torch.tensor([-3e38, -3e38], requires_grad=True)
+    zero = connected_zero(big, other)
+    assert float(zero.detach()) == 0.0
+    zero.backward()
+    assert torch.equal(big.grad, torch.zeros(4)) and torch.equal(other.grad, torch.zeros(2))

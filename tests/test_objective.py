@@ -139,6 +139,25 @@ def test_efc_clusters_raw_or_normalised_embeddings() -> None:
         torch.testing.assert_close(objective.efc.bank[:48], expected)
 
 
+def test_fdcl_on_the_key_passes_each_branch_through_its_head_once() -> None:
+    """``fdcl_view="key"`` with a projection head: FDCL's pair is g(z) and the momentum
+    head's g_k(k), the very key AMCL reads; neither head is applied twice."""
+    encoder, objective = make(projection_dim=16, fdcl_view="key", fdcl_during_warmup=True)
+    x, x_view, _ = batch()
+    ids = torch.arange(12)
+    # move the online head away from its momentum copy, so that g and g_k differ
+    with torch.no_grad():
+        for parameter in objective.projection.parameters():
+            parameter.add_(0.3 * torch.randn_like(parameter))
+    embedding, key = encoder(x), objective.key(x_view)
+    head, key_head = objective.projection, objective.key_projection.target
+    pair = torch.stack([head(embedding), key_head(key)], 1)
+    terms = objective(embedding, ids, key=key)
+    torch.testing.assert_close(terms["fdcl"], 0.1 * FDCLLoss()(pair, torch.full((12,), -1)))
+    twice = torch.stack([head(embedding), head(key_head(key))], 1)
+    assert not torch.allclose(terms["fdcl"], 0.1 * FDCLLoss()(twice, torch.full((12,), -1)))
+
+
 def test_projection_head_feeds_the_contrastive_terms_only() -> None:
     encoder, objective = make(projection_dim=16, fdcl_during_warmup=True)
     x, x_view, attributes = batch()
@@ -182,6 +201,12 @@ def test_fuse_gives_the_decoder_the_heads_the_loss_supervises() -> None:
     context = torch.randn(12, 4, D)
     fusion = objective.fuse(context)
     torch.testing.assert_close(fusion.fused, heads(context).fused)
+    # the mode mask reaches the heads: the same as the heads with it, unlike without it
+    valid = torch.ones(12, 4, dtype=torch.bool)
+    valid[:, 2:] = False
+    masked = objective.fuse(context, valid=valid)
+    torch.testing.assert_close(masked.values, heads(context, valid=valid).values)
+    assert not torch.allclose(masked.values, fusion.values)
     x, _, attributes = batch()
     terms = objective(encoder(x), torch.arange(12), attributes=attributes,
                       attribute_values=fusion.values)  # fmt: skip

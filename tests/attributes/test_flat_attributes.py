@@ -76,3 +76,19 @@ def test_empty_and_bad_input() -> None:
         flat_attributes(positions, valid, batch - 1, history_steps=5, dt=0.5)
     with pytest.raises(ValueError, match="valid"):
         flat_attributes(positions, valid[:, :5], batch, history_steps=5, dt=0.5)
+
+
+def test_a_history_without_its_second_to_last_step_has_no_velocity() -> None:
+    """Constant velocity needs the last two observed steps: with step h-2 missing the agent
+    is predicted to stand still, so its y_e is the distance it then travels; with every step
+    seen, exact constant motion gives y_e = 0."""
+    steps, h = 12, 5
+    track = torch.tensor([1.0, 0.5]) * torch.arange(float(steps)).view(-1, 1)  # (T, 2)
+    positions = torch.stack([track, track + 10.0])  # two agents, same motion, one scene
+    valid = torch.ones(2, steps, dtype=torch.bool)
+    valid[1, h - 2] = False
+    values = flat_attributes(positions, valid, torch.zeros(2, dtype=torch.long),
+                             history_steps=h, dt=0.5)  # fmt: skip
+    assert float(values[0, 0]) == pytest.approx(0.0, abs=1e-5)
+    travelled = float((positions[1, -1] - positions[1, h - 1]).norm())
+    assert float(values[1, 0]) == pytest.approx(travelled, rel=1e-5)
