@@ -1,8 +1,9 @@
 """Train a tiny trajectory encoder with AMCL + FDCL on synthetic long-tailed motion.
 
-This is the project's default job until the reference SAIL predictor lands. It
-generates agent-centric trajectories from five motion patterns with a long-tailed
-frequency (lane keeping >> braking > lane change > sharp turn > hard acceleration),
+The library's components alone, without a predictor (the main job, the reference SAIL
+predictor, is ``bash scripts/demo.sh``). It generates agent-centric trajectories from five
+motion patterns with a long-tailed frequency (lane keeping >> braking > lane change > sharp
+turn > hard acceleration),
 makes two jittered views of each, and trains an MLP encoder with
 
 * AMCL between the online encoder's view and the momentum encoder's other view,
@@ -17,8 +18,8 @@ embedding per pattern before and after training. FDCL falls; AMCL is measured
 against the hardest keys of a moving queue, which get harder as the embedding
 groups the patterns, so its value can rise late in training.
 
-Run: ``bash scripts/demo.sh`` (``--epochs``, ``--warmup``, ``--samples``, ``--seed`` are
-optional).
+Run: ``.venv/bin/python examples/demo_synthetic.py`` (``--epochs``, ``--warmup``,
+``--samples``, ``--seed`` are optional).
 """
 
 from __future__ import annotations
