@@ -476,3 +476,29 @@ def objective_ddp_worker(rank: int) -> dict[str, Any]:
         "encoder": net.encoder[0].weight.detach().clone(),
         "heads": next(net.objective.attribute_head.parameters()).detach().clone(),
     }
+
+
+# ---------------------------------------------------------------- k-means++ seeding, sharded
+
+
+SEEDING_SIZES = (3, 4000)  # rank 0 holds a few points, rank 1 almost all of them
+
+
+def seeding_points() -> torch.Tensor:
+    """Long-tailed blobs, the global rows in rank order."""
+    generator = _generator(11)
+    total = sum(SEEDING_SIZES)
+    centres = 6 * torch.randn(5, 8, generator=generator)
+    shares = torch.tensor([2.0**-c for c in range(5)])
+    truth = torch.multinomial(shares, total, replacement=True, generator=generator)
+    return centres[truth] + torch.randn(total, 8, generator=generator)
+
+
+def seeding_worker(rank: int) -> dict[str, Any]:
+    from longtail_contrast.kmeans import Points, seed
+
+    rows = seeding_points()
+    start = sum(SEEDING_SIZES[:rank])
+    block = rows[start : start + SEEDING_SIZES[rank]]
+    points = Points(block, sharded=True)
+    return {"centroids": seed(points, 5, torch.Generator().manual_seed(7))}

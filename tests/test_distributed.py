@@ -578,3 +578,14 @@ def test_objective_trains_under_ddp_without_unused_parameters(objective_results:
     held = set(first["queue_indices"].tolist())
     assert set(range(36, 48)) <= held  # both ranks' keys of the last step
     assert not held & set(range(30, 36))  # rank 1 had no valid agent at step 2
+
+
+def test_sharded_seeding_equals_one_process_bit_for_bit(tmp_path: Path) -> None:
+    """k-means++ draws in the global order: with rank 0 holding 3 points and rank 1 the
+    other 4,000, every rank's centroids equal one process's seeding of all the rows."""
+    from longtail_contrast.kmeans import Points, seed
+
+    results = spawn(tmp_path / "seeding", "seeding_worker")
+    expected = seed(Points(workers.seeding_points()), 5, torch.Generator().manual_seed(7))
+    for rank, result in enumerate(results):
+        assert identical(result["centroids"], expected), rank
