@@ -98,31 +98,31 @@ class AmclCase:
 @st.composite
 def amcl_cases(draw: st.DrawFn, *, min_prefill: str = "empty") -> AmclCase:
     fills = ["empty", "partial", "full", "wrapped"]
-    seed = draw(st.integers(0, 2**31 - 1), label="seed")
-    n = draw(st.integers(1, 6), label="N")
-    d = draw(st.integers(2, 5), label="D")
-    size = draw(st.integers(1, 8), label="queue_size")
-    fill = draw(st.sampled_from(fills[fills.index(min_prefill) :]), label="fill")
+    seed = draw(st.integers(0, 2**31 - 1))
+    n = draw(st.integers(1, 6))
+    d = draw(st.integers(2, 5))
+    size = draw(st.integers(1, 8))
+    fill = draw(st.sampled_from(fills[fills.index(min_prefill) :]))
     if fill == "empty":
         count = 0
     elif fill == "partial":
-        count = draw(st.integers(1, max(size - 1, 1)), label="count")
+        count = draw(st.integers(1, max(size - 1, 1)))
     elif fill == "full":
         count = size
     else:
-        count = size + draw(st.integers(1, 5), label="overflow")
+        count = size + draw(st.integers(1, 5))
     options = {
         "dim": d,
         "queue_size": size,
-        "num_negatives": draw(st.integers(1, 10), label="num_negatives"),
-        "temperature": draw(st.sampled_from([0.05, 0.07, 0.2, 1.0]), label="temperature"),
-        "weight_temperature": draw(st.sampled_from([0.05, 0.1, 1.0, 10.0]), label="tau_w"),
-        "weight_norm": draw(st.sampled_from(["sum", "mean"]), label="weight_norm"),
-        "detach_weights": draw(st.booleans(), label="detach_weights"),
-        "exclude_same_index": draw(st.booleans(), label="exclude_same_index"),
+        "num_negatives": draw(st.integers(1, 10)),
+        "temperature": draw(st.sampled_from([0.05, 0.07, 0.2, 1.0])),
+        "weight_temperature": draw(st.sampled_from([0.05, 0.1, 1.0, 10.0])),
+        "weight_norm": draw(st.sampled_from(["sum", "mean"])),
+        "detach_weights": draw(st.booleans()),
+        "exclude_same_index": draw(st.booleans()),
     }
-    with_indices = draw(st.booleans(), label="with_indices")
-    with_mask = draw(st.booleans(), label="with_mask")
+    with_indices = draw(st.booleans())
+    with_mask = draw(st.booleans())
     g = torch.Generator().manual_seed(seed)
     queue_keys = unit(torch.randn(count, d, generator=g, dtype=F64))
     queue_indices = torch.randint(-1, 5, (count,), generator=g)
@@ -178,21 +178,21 @@ def test_gradients_match_the_literal_oracle(case: AmclCase) -> None:
 @st.composite
 def large_queue_cases(draw: st.DrawFn) -> AmclCase:
     """Queues of thousands of keys (the size where exact top-k mining must stay exact)."""
-    seed = draw(st.integers(0, 2**31 - 1), label="seed")
-    n = draw(st.integers(1, 4), label="N")
-    d = draw(st.integers(3, 5), label="D")
-    size = draw(st.integers(2048, 5000), label="queue_size")
-    count = draw(st.integers(2048, size + 300), label="count")
-    indexing = draw(st.sampled_from(["random", "mostly_same"]), label="indexing")
+    seed = draw(st.integers(0, 2**31 - 1))
+    n = draw(st.integers(1, 4))
+    d = draw(st.integers(3, 5))
+    size = draw(st.integers(2048, 5000))
+    count = draw(st.integers(2048, size + 300))
+    indexing = draw(st.sampled_from(["random", "mostly_same"]))
     options = {
         "dim": d,
         "queue_size": size,
-        "num_negatives": draw(st.sampled_from([1, 3, 8, 40]), label="num_negatives"),
+        "num_negatives": draw(st.sampled_from([1, 3, 8, 40])),
         "temperature": 0.07,
-        "weight_temperature": draw(st.sampled_from([0.1, 1.0]), label="tau_w"),
-        "weight_norm": draw(st.sampled_from(["sum", "mean"]), label="weight_norm"),
-        "detach_weights": draw(st.booleans(), label="detach_weights"),
-        "exclude_same_index": draw(st.booleans(), label="exclude_same_index"),
+        "weight_temperature": draw(st.sampled_from([0.1, 1.0])),
+        "weight_norm": draw(st.sampled_from(["sum", "mean"])),
+        "detach_weights": draw(st.booleans()),
+        "exclude_same_index": draw(st.booleans()),
     }
     g = torch.Generator().manual_seed(seed)
     query = torch.randn(n, d, generator=g, dtype=F64)

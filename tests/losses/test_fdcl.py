@@ -71,21 +71,21 @@ class FdclCase:
 
 @st.composite
 def fdcl_cases(draw: st.DrawFn, *, with_masks: bool = True) -> FdclCase:
-    seed = draw(st.integers(0, 2**31 - 1), label="seed")
-    n = draw(st.integers(1, 7), label="N")
-    d = draw(st.integers(2, 5), label="D")
+    seed = draw(st.integers(0, 2**31 - 1))
+    n = draw(st.integers(1, 7))
+    d = draw(st.integers(2, 5))
     # labels from {-1, 0, 1, 2}: "no pseudo-label", shared classes and singletons all occur
-    labels = draw(st.lists(st.sampled_from([-1, 0, 1, 2]), min_size=n, max_size=n), label="labels")
+    labels = draw(st.lists(st.sampled_from([-1, 0, 1, 2]), min_size=n, max_size=n))
     mask = None
-    if with_masks and draw(st.booleans(), label="with_mask"):
-        mask = torch.tensor(draw(st.lists(st.booleans(), min_size=n, max_size=n), label="mask"))
+    if with_masks and draw(st.booleans()):
+        mask = torch.tensor(draw(st.lists(st.booleans(), min_size=n, max_size=n)))
     options = {
-        "temperature": draw(st.sampled_from([0.05, 0.1, 0.5, 1.0]), label="temperature"),
-        "alpha": draw(st.sampled_from([1 / 7, 0.3, 0.5, 0.9]), label="alpha"),
-        "focusing": draw(st.sampled_from([0.0, 1.0, 2.5]), label="focusing"),
-        "weighting": draw(st.sampled_from(["logit", "log_prob"]), label="weighting"),
-        "denominator": draw(st.sampled_from(["decoupled", "full"]), label="denominator"),
-        "detach_focus": draw(st.booleans(), label="detach_focus"),
+        "temperature": draw(st.sampled_from([0.05, 0.1, 0.5, 1.0])),
+        "alpha": draw(st.sampled_from([1 / 7, 0.3, 0.5, 0.9])),
+        "focusing": draw(st.sampled_from([0.0, 1.0, 2.5])),
+        "weighting": draw(st.sampled_from(["logit", "log_prob"])),
+        "denominator": draw(st.sampled_from(["decoupled", "full"])),
+        "detach_focus": draw(st.booleans()),
     }
     return FdclCase(options, two_views(n, d, seed), torch.tensor(labels), mask)
 
@@ -204,10 +204,10 @@ def test_shared_class_changes_the_loss_of_its_members_only() -> None:
 
 @st.composite
 def similarity_cases(draw: st.DrawFn) -> tuple[torch.Tensor, torch.Tensor]:
-    seed = draw(st.integers(0, 2**31 - 1), label="seed")
-    n = draw(st.integers(2, 6), label="N")
-    labels = draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n), label="labels")
-    noise = draw(st.sampled_from([0.1, 0.5, 1.5]), label="noise")
+    seed = draw(st.integers(0, 2**31 - 1))
+    n = draw(st.integers(2, 6))
+    labels = draw(st.lists(st.sampled_from([-1, 0, 1]), min_size=n, max_size=n))
+    noise = draw(st.sampled_from([0.1, 0.5, 1.5]))
     return leaf_similarity(two_views(n, 4, seed, noise=noise)), torch.tensor(labels)
 
 

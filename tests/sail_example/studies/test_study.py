@@ -34,7 +34,9 @@ def test_the_rows_are_the_pooled_means_and_paired_changes(tmp_path: Path) -> Non
     plain = cell[("0", "cv", "Top 1%")]
     assert (plain["minFDE"], plain["change_pct"], plain["ci_low_pct"]) == (10.0, 0.0, 0.0)
     paths = write_study(rows, tmp_path / "report")
-    assert [p.name for p in paths] == ["study.csv", "study_tables.md", "study.png"]
+    assert [p.name for p in paths] == [
+        "study.csv", "study_tables.md", "study_headline.md", "study.png"
+    ]  # fmt: skip
     with open(paths[0]) as file:
         read = list(csv.DictReader(file))
     assert tuple(read[0]) == COLUMNS and len(read) == len(rows)
@@ -42,6 +44,9 @@ def test_the_rows_are_the_pooled_means_and_paired_changes(tmp_path: Path) -> Non
     text = paths[1].read_text()
     assert "### eth_ucy, half pass budget, ranking `cv`" in text and "-50.0 %" in text
     assert {row["budget"] for row in read} == {"half_pass"}
+    headline = paths[2].read_text()  # F's change, its interval in bold only below 0
+    assert "### ETH/UCY, pooled, half pass budget" in headline
+    assert "| `F` | 1 | -50.0 % [-50.0, -50.0]" in headline.replace("**", "")
 
 
 def test_converged_rows_carry_their_budget_and_the_curves_are_drawn(tmp_path: Path) -> None:
