@@ -32,7 +32,7 @@ def test_the_api_page_documents_exactly_the_exported_names() -> None:
     import inspect
 
     page = (Path(__file__).resolve().parents[1] / "docs" / "api.md").read_text()
-    entries = re.findall(r"^::: ([\w.]+)$", page, re.M)
+    entries = [e for e in re.findall(r"^::: ([\w.]+)$", page, re.M) if _importable(e)]
     whole_modules = {e for e in entries if inspect.ismodule(_resolve(e))}
     for entry in set(entries) - whole_modules:
         module, name = entry.rsplit(".", 1)
@@ -46,6 +46,21 @@ def test_the_api_page_documents_exactly_the_exported_names() -> None:
             if inspect.ismodule(getattr(module, name)) or name.startswith("__"):
                 continue
             assert name in rendered, f"{module_name}.{name} is exported but not on the API page"
+
+
+def _importable(path: str) -> bool:
+    """Whether the entry's module imports here: the Lightning callbacks need the optional
+    ``lightning`` extra, which the numpy 2 environment leaves out."""
+    try:
+        _resolve(path)
+    except ImportError as error:
+        missing = error if isinstance(error, ModuleNotFoundError) else error.__cause__
+        if not isinstance(missing, ModuleNotFoundError) or (missing.name or "").startswith(
+            "longtail_contrast"
+        ):
+            raise
+        return False
+    return True
 
 
 def _resolve(path: str) -> object:
