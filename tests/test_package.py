@@ -71,3 +71,22 @@ def _resolve(path: str) -> object:
     except ImportError:
         module, name = path.rsplit(".", 1)
         return getattr(importlib.import_module(module), name)
+
+
+def test_the_library_imports_no_optional_dependency_at_module_level() -> None:
+    """scikit-learn, matplotlib and the Lightning packages are extras: no module of the
+    library imports them when it is imported (the callbacks' modules import Lightning,
+    which is what they are for)."""
+    import ast
+
+    optional = {"sklearn", "matplotlib", "pytorch_metric_learning", "shapely"}
+    for path in (Path(__file__).resolve().parents[1] / "src" / "longtail_contrast").rglob("*.py"):
+        tree = ast.parse(path.read_text())
+        for node in tree.body:  # module level only: a function may import lazily
+            names = []
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] not in optional, f"{path.name} imports {name}"
