@@ -100,7 +100,9 @@ def site_problems(base: str, folder: Path, screenshots: str | None = None) -> li
         current = {"name": ""}
         page.on(
             "requestfailed",
-            lambda request: problems.append(f"{current['name']}: failed request {request.url}"),
+            lambda request: problems.append(
+                f"{current['name']}: failed request {request.url} ({request.failure})"
+            ),
         )
         page.on(
             "response",
@@ -126,6 +128,10 @@ def site_problems(base: str, folder: Path, screenshots: str | None = None) -> li
                 "() => window.MathJax && window.MathJax.startup"
                 " ? window.MathJax.startup.promise : null"
             )
+            # the fonts the typeset formulas ask for load after "networkidle": wait for them,
+            # or leaving the page aborts them and the next page is blamed for a failed request
+            page.evaluate("() => document.fonts.ready.then(() => null)")
+            page.wait_for_load_state("networkidle")
             untypeset = page.evaluate(
                 """() => [...document.querySelectorAll('.arithmatex')]
                     .filter(e => !e.querySelector('mjx-container'))
