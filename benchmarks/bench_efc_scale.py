@@ -61,20 +61,31 @@ def _resident() -> int:
         return int(statm.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
-def fill(efc: EvolvingFeatureClustering, rows: int, dim: int) -> None:
-    """Write this EFC's block of the bank: chunk k of the global rows from seed k."""
+def generated(first: int, rows: int, dim: int) -> torch.Tensor:
+    """Global rows ``first`` … of the bank (``first`` a multiple of ``GENERATION_ROWS``): the
+    chunk ``k = first // GENERATION_ROWS`` of long-tailed blobs, from seed ``1 + k``."""
     centres = 4 * torch.randn(CLUSTERS, dim, generator=torch.Generator().manual_seed(0))
     shares = torch.tensor([2.0**-c for c in range(CLUSTERS)])
+    generator = torch.Generator().manual_seed(1 + first // GENERATION_ROWS)
+    count = min(GENERATION_ROWS, rows - first)
+    truth = torch.multinomial(shares, count, replacement=True, generator=generator)
+    return centres[truth] + torch.randn(count, dim, generator=generator)
+
+
+def fill(efc: EvolvingFeatureClustering, rows: int, dim: int) -> None:
+    """Write this EFC's block of the bank, chunk by chunk (`generated`)."""
     start, stop = efc.shard_start, efc.shard_start + efc.bank.shape[0]
     if start % GENERATION_ROWS:
         raise ValueError(f"a rank's block must start at a multiple of {GENERATION_ROWS}")
     for first in range(start, stop, GENERATION_ROWS):
-        generator = torch.Generator().manual_seed(1 + first // GENERATION_ROWS)
-        count = min(GENERATION_ROWS, rows - first)
-        truth = torch.multinomial(shares, count, replacement=True, generator=generator)
-        block = centres[truth] + torch.randn(count, dim, generator=generator)
-        efc.bank[first - start : first - start + count] = block.to(efc.bank.dtype)
+        block = generated(first, rows, dim)
+        efc.bank[first - start : first - start + len(block)] = block.to(efc.bank.dtype)
     efc.seen.fill_(True)  # written directly: `update` would all-gather every rank's rows
+
+
+def labels_digest(efc: EvolvingFeatureClustering) -> str:
+    """A digest of the labels, the same wherever the same rows got the same labels."""
+    return hashlib.sha256(efc.assignments.numpy().tobytes()).hexdigest()[:16]
 
 
 def make(rows: int, dim: int) -> EvolvingFeatureClustering:
@@ -90,7 +101,7 @@ def timed_recluster(efc: EvolvingFeatureClustering) -> dict[str, float | str]:
         efc.recluster(0)
         seconds = time.perf_counter() - start
     bank = efc.bank.numel() * efc.bank.element_size()
-    digest = hashlib.sha256(efc.assignments.numpy().tobytes()).hexdigest()[:16]
+    digest = labels_digest(efc)
     return {
         "seconds": seconds,
         "bank_gib": bank / 2**30,
@@ -126,25 +137,17 @@ def user_path_main(_: int, rows: int, dim: int, threads: int, folder: str) -> No
     efc = EvolvingFeatureClustering(rows, dim, num_clusters=CLUSTERS, warmup_epochs=1,
                                     niter=NITER, bank_dtype=torch.float16)  # fmt: skip
     # the same rows as every other configuration (`fill`), handed to `update` in chunks
-    centres = 4 * torch.randn(CLUSTERS, dim, generator=torch.Generator().manual_seed(0))
-    shares = torch.tensor([2.0**-c for c in range(CLUSTERS)])
     for first in range(0, rows, 500_000):
-        chunks = []
-        for start in range(first, min(rows, first + 500_000), GENERATION_ROWS):
-            generator = torch.Generator().manual_seed(1 + start // GENERATION_ROWS)
-            count = min(GENERATION_ROWS, rows - start)
-            truth = torch.multinomial(shares, count, replacement=True, generator=generator)
-            chunks.append(centres[truth] + torch.randn(count, dim, generator=generator))
-        features = torch.cat(chunks)
+        starts = range(first, min(rows, first + 500_000), GENERATION_ROWS)
+        features = torch.cat([generated(start, rows, dim) for start in starts])
         efc.update(features, torch.arange(first, first + len(features)))
-    del chunks, features
+    del features
     with PeakMemory() as memory:
         start = time.perf_counter()
         assert efc.step(1)
         seconds = time.perf_counter() - start
     bank = efc.bank.numel() * efc.bank.element_size()
-    digest = hashlib.sha256(efc.assignments.numpy().tobytes()).hexdigest()[:16]
-    result = {"seconds": seconds, "bank_gib": bank / 2**30, "labels": digest,
+    result = {"seconds": seconds, "bank_gib": bank / 2**30, "labels": labels_digest(efc),
               "peak_gib": (memory.peak - before) / 2**30,
               "sizes": str(efc.cluster_sizes.tolist())}  # fmt: skip
     Path(folder, "user.json").write_text(json.dumps(result))
