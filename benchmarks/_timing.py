@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import statistics
 import subprocess
 import time
@@ -35,6 +36,13 @@ def interleaved_medians(
             fn()
             times.append(time.perf_counter() - start)
     return statistics.median(ours_times), statistics.median(baseline_times)
+
+
+# a line `report` prints, read back by component_tables.py and compare.py
+REPORT_LINE = re.compile(
+    r"^(?P<name>.+?): ours (?P<ours>[\d.]+) ms \| (?P<baseline>.+?) (?P<theirs>[\d.]+) ms \| "
+    r"ratio (?P<ratio>[\d.]+) \(bar (?P<bar>.*)\)$"
+)
 
 
 def report(name: str, ours: float, baseline: float, baseline_name: str, bar: str) -> None:

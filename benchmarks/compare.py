@@ -24,10 +24,9 @@ import sys
 import tempfile
 from pathlib import Path
 
-from _timing import cpu_name
+from _timing import REPORT_LINE, cpu_name
 
 ROOT = Path(__file__).resolve().parents[1]
-_REPORT = re.compile(r"^(?P<name>.+?): ours (?P<value>[\d.]+) ms \|")
 _FIGURE = re.compile(r"^(?P<name>[^:|]+): (?P<value>[\d.]+) (?P<unit>ms|s)\b")
 
 
@@ -36,9 +35,9 @@ def figures(output: str) -> dict[str, float]:
     found: dict[str, float] = {}
     for line in output.splitlines():
         line = line.strip()
-        report = _REPORT.match(line)
+        report = REPORT_LINE.match(line)
         if report:
-            found[report["name"]] = float(report["value"])
+            found[report["name"]] = float(report["ours"])
             continue
         figure = _FIGURE.match(line)
         if figure:

@@ -11,18 +11,14 @@ tables differ from what this writes. Nothing is timed here.
 
 from __future__ import annotations
 
-import re
 import sys
 from pathlib import Path
+
+from _timing import REPORT_LINE
 
 ROOT = Path(__file__).resolve().parents[1]
 MEASURED = ROOT / "docs" / "performance" / "components"
 TABLES = ROOT / "docs" / "performance" / "component_tables.md"
-
-_REPORT = re.compile(
-    r"^(?P<name>.+?): ours (?P<ours>[\d.]+) ms \| (?P<baseline>.+?) (?P<theirs>[\d.]+) ms \| "
-    r"ratio (?P<ratio>[\d.]+) \(bar (?P<bar>.*)\)$"
-)
 
 
 def _milliseconds(text: str) -> str:
@@ -35,7 +31,7 @@ def section(path: Path) -> str:
     header, *lines = path.read_text().splitlines()
     rows, other = [], []
     for line in lines:
-        match = _REPORT.match(line.strip())
+        match = REPORT_LINE.match(line.strip())
         if match:
             rows.append(
                 f"| {match['name']} | {_milliseconds(match['ours'])} | {match['baseline']}: "

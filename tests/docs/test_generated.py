@@ -4,6 +4,7 @@ figure on a results or performance page cannot drift from its source."""
 from __future__ import annotations
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import pytest
@@ -19,13 +20,19 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS, DOCS = ROOT / "results", ROOT / "docs"
 
 
-def _predictor_tables() -> object:
-    spec = importlib.util.spec_from_file_location(
-        "predictor_tables", ROOT / "benchmarks" / "predictor_tables.py"
-    )
+def _benchmark_script(name: str) -> object:
+    """``benchmarks/NAME.py`` as a module (its folder on the path, for ``_timing``)."""
+    folder = str(ROOT / "benchmarks")
+    if folder not in sys.path:
+        sys.path.insert(0, folder)
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
     module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     spec.loader.exec_module(module)  # type: ignore[union-attr]
     return module
+
+
+def _predictor_tables() -> object:
+    return _benchmark_script("predictor_tables")
 
 
 def test_the_performance_tables_are_the_committed_measurements() -> None:
@@ -34,12 +41,7 @@ def test_the_performance_tables_are_the_committed_measurements() -> None:
 
 
 def test_the_component_tables_are_the_committed_benchmark_outputs() -> None:
-    spec = importlib.util.spec_from_file_location(
-        "component_tables", ROOT / "benchmarks" / "component_tables.py"
-    )
-    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    text = module.tables()
+    text = _benchmark_script("component_tables").tables()
     assert (DOCS / "performance" / "component_tables.md").read_text() == text
     for name in ("amcl", "fdcl", "efc", "efc_scale", "attributes", "augment"):
         assert f"[start:{name}]" in text, name  # every section the pages include
