@@ -128,12 +128,23 @@ def test_the_view_of_the_unchanged_history_is_hivts_own_processing(batches: list
         hivt_view(data, same._replace(traj=same.traj[:, :10], valid=same.valid[:, :10]))
 
 
+def one_step_checkpoint(model: torch.nn.Module, loader: object, path: Path) -> Path:
+    """``model`` trained one step by a ``pytorch_lightning`` Trainer, which saves it at
+    ``path`` as Lightning does."""
+    import pytorch_lightning as pl
+
+    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, logger=False,
+                         enable_progress_bar=False, enable_model_summary=False,
+                         enable_checkpointing=False, default_root_dir=path.parent)  # fmt: skip
+    trainer.fit(model, loader)
+    trainer.save_checkpoint(path)
+    return path
+
+
 def test_the_size_travels_in_the_hyperparameters(loader: object, tmp_path: Path) -> None:
     """The hivt-build block: the constants are hyper-parameters, saved in the checkpoint, so
     ``load_from_checkpoint`` rebuilds the same index space without them."""
     import argparse
-
-    import pytorch_lightning as pl
 
     sized = run("hivt-size", {"train_loader": loader})
     namespace = {"HiVT": HiVTWithSAIL, "args": argparse.Namespace(**real.HPARAMS), **sized}
@@ -145,11 +156,7 @@ def test_the_size_travels_in_the_hyperparameters(loader: object, tmp_path: Path)
     )
     assert model.objective.efc.bank.shape[0] == sized["NUM_SEQUENCES"] * sized["MAX_AGENTS"]
     fitted(model, loader)
-    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, logger=False,
-                         enable_progress_bar=False, enable_model_summary=False,
-                         enable_checkpointing=False, default_root_dir=tmp_path)  # fmt: skip
-    trainer.fit(model, loader)
-    trainer.save_checkpoint(tmp_path / "sail.ckpt")
+    one_step_checkpoint(model, loader, tmp_path / "sail.ckpt")
     with real.patched_metrics(HIVT):
         restored = HiVTWithSAIL.load_from_checkpoint(tmp_path / "sail.ckpt")
     assert restored.hparams.max_agents == sized["MAX_AGENTS"]
@@ -160,17 +167,9 @@ def test_the_size_travels_in_the_hyperparameters(loader: object, tmp_path: Path)
 @pytest.fixture(scope="module")
 def pretrained(loader: object, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A checkpoint saved by the unmodified HiVT's own Lightning training (one step)."""
-    import pytorch_lightning as pl
-
     torch.manual_seed(1)
     plain = real.build(HIVT)
-    folder = tmp_path_factory.mktemp("pretrained")
-    trainer = pl.Trainer(max_epochs=1, limit_train_batches=1, logger=False,
-                         enable_progress_bar=False, enable_model_summary=False,
-                         enable_checkpointing=False, default_root_dir=folder)  # fmt: skip
-    trainer.fit(plain, loader)
-    trainer.save_checkpoint(folder / "hivt.ckpt")
-    return folder / "hivt.ckpt"
+    return one_step_checkpoint(plain, loader, tmp_path_factory.mktemp("pretrained") / "hivt.ckpt")
 
 
 def test_sail_starts_from_a_checkpoint_of_the_unmodified_hivt(pretrained: Path) -> None:
