@@ -6,12 +6,13 @@ machine. The bank holds long-tailed Gaussian blobs, generated chunk by chunk fro
 configuration clusters the same rows. Printed per configuration: the re-clustering's seconds
 (`EvolvingFeatureClustering.recluster`, k-means++ seeding included), its peak resident memory
 above what the process held before (the bank and the interpreter) as a multiple of the bank's
-bytes, and a digest of the labels, which must be the same everywhere. faiss (`faiss.Kmeans` on a
-float32 copy, from the same k-means++ seeds, 20 iterations) is timed on the same rows in the
-single process; its float32 copy is counted in its memory. Last, the user's path in a fresh
-process: the defaults but ``bank_dtype=torch.float16``, the bank filled through ``update`` in
-chunks of 500,000 rows, then ``step``, with its peak resident memory counted from before the
-bank was allocated.
+bytes, and a digest of the labels, which must be the same everywhere. The one-process labels
+are compared (ARI, points moved) with Lloyd's algorithm computed in float64 throughout from the
+same seeds. faiss is timed as EFC's ``backend="faiss"`` on the same rows and seeds (k-means++
+seeding and the float32 copy it clusters included, as in ours), its copy counted in its memory.
+First, the user's path in a fresh process: the defaults but ``bank_dtype=torch.float16``, the
+bank filled through ``update`` in chunks of 500,000 rows, then ``step``, with its peak resident
+memory counted from before the bank was allocated.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ import torch
 
 from longtail_contrast import EvolvingFeatureClustering
 from longtail_contrast.clustering import adjusted_rand_index
-from longtail_contrast.kmeans import Points, kmeans_faiss, seed
+from longtail_contrast.kmeans import Points, seed
 
 CLUSTERS, NITER, GENERATION_ROWS = 5, 20, 100_000
 
@@ -153,6 +154,33 @@ def user_path_main(_: int, rows: int, dim: int, threads: int, folder: str) -> No
     Path(folder, "user.json").write_text(json.dumps(result))
 
 
+def float64_lloyd(points: Points, seed_value: int) -> torch.Tensor:
+    """``(n,)`` labels of Lloyd's algorithm computed in float64 throughout from EFC's k-means++
+    seeds (`seed` with its generator): the reference the fast path's labels are compared with.
+    An empty cluster keeps its centroid (none empties on these blobs)."""
+    centroids = seed(points, CLUSTERS, torch.Generator().manual_seed(seed_value)).double()
+    labels = torch.empty(points.count, dtype=torch.long)
+    for _ in range(NITER + 1):  # NITER updates, then the final assignment
+        sums = torch.zeros_like(centroids)
+        counts = torch.zeros(CLUSTERS, dtype=torch.float64)
+        for where, chunk in points.chunks():
+            rows = chunk.double()
+            labels[where] = nearest = torch.cdist(rows, centroids).argmin(1)
+            sums.index_add_(0, nearest, rows)
+            counts += torch.bincount(nearest, minlength=CLUSTERS)
+        filled = counts > 0
+        centroids[filled] = sums[filled] / counts[filled].unsqueeze(1)
+    return labels
+
+
+def relabelled(labels: torch.Tensor, reference: torch.Tensor) -> int:
+    """Points outside the reference cluster that most of their cluster falls into."""
+    table = torch.zeros(CLUSTERS, CLUSTERS, dtype=torch.long)
+    table.index_put_((labels.long(), reference.long()), torch.ones_like(labels, dtype=torch.long),
+                     accumulate=True)  # fmt: skip
+    return int(labels.numel() - table.amax(1).sum())
+
+
 def line(name: str, result: dict) -> str:
     return (
         f"{name}: {result['seconds']:.1f} s, bank {result['bank_gib']:.2f} GiB per process, "
@@ -201,22 +229,26 @@ def main() -> None:
         flush=True,
     )
 
+    torch_labels = efc.assignments.clone()
+    reference = float64_lloyd(Points(efc.bank, efc.seen), efc.seed)
+    print(
+        f"labels against Lloyd in float64 from the same seeds (float64 distances, sums from "
+        f"every point each iteration): ARI {adjusted_rand_index(torch_labels, reference):.6f}, "
+        f"{relabelled(torch_labels, reference):,} of {args.rows:,} points in another cluster",
+        flush=True,
+    )
     if not args.no_faiss:
         import faiss
 
         faiss.omp_set_num_threads(args.threads)
-        points = Points(efc.bank, efc.seen)
-        initial = seed(points, CLUSTERS, torch.Generator().manual_seed(efc.seed))
-        with PeakMemory() as memory:
-            start = time.perf_counter()
-            _, labels = kmeans_faiss(points.gather(), initial, NITER)
-            seconds = time.perf_counter() - start
-        bank = efc.bank.numel() * efc.bank.element_size()
-        ari = adjusted_rand_index(labels, efc.assignments)
+        efc.backend = "faiss"  # the same rows and seeds; faiss clusters a float32 copy
+        with_faiss = timed_recluster(efc)
+        ari = adjusted_rand_index(efc.assignments, torch_labels)
         print(
-            f"faiss.Kmeans on a float32 copy, {args.threads} threads: {seconds:.1f} s (copy "
-            f"included, seeding not), peak {(memory.peak - memory.before) / bank + 1:.2f}x the "
-            f"bank; ours / faiss time ratio {single['seconds'] / seconds:.2f}; ARI with our "
+            line(f"backend='faiss', {args.threads} threads", with_faiss)
+            + f"; time ratios to faiss: one process "
+            f"{single['seconds'] / with_faiss['seconds']:.2f}, "
+            f"the default path {user['seconds'] / with_faiss['seconds']:.2f}; ARI with our "
             f"labels {ari:.4f}",
             flush=True,
         )

@@ -169,11 +169,21 @@ def _scale_for(peak: float) -> float:
 
 
 def assign(
-    points: Points, centroids: Tensor, *, accumulate: bool
+    points: Points, centroids: Tensor, *, accumulate: bool, previous: Tensor | None = None
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     r"""Nearest centroid of every point, $\operatorname{argmin}_j \|f_i - \mu_j\|^2$, chunk by
     chunk; ``centroids`` ``(k, D)`` and every result are in the units of the points as read
     (``points.scale`` times the data's).
+
+    Parameters
+    ----------
+    accumulate : bool
+        Also sum the points of each cluster (else ``sums`` and ``counts`` are zeros).
+    previous : Tensor, optional
+        ``(count,)`` int64 labels of this rank's points from the last assignment: ``sums``
+        and ``counts`` are then the changes since it, the points that joined each cluster
+        minus those that left it. Once Lloyd's iterations settle few points move, and reading
+        only those saves most of a pass's float64 work.
 
     Returns
     -------
@@ -183,29 +193,41 @@ def assign(
         ``(count,)`` float32 squared distance to the nearest centroid.
     sums, counts : Tensor
         ``(k, D)`` and ``(k,)`` float64 per-cluster sums and sizes over every rank's points
-        (zeros without ``accumulate``).
+        (or their changes since ``previous``).
     """
     k = centroids.shape[0]
-    centroid_norms = (centroids * centroids).sum(1)
-    minus_twice = -2.0 * centroids.T  # a plain matmul and an add beat addmm for k ~ 5 columns
+    centroid_norms = (centroids * centroids).sum(1, keepdim=True)
+    # (k, m) = (k, D) @ (D, m): for k ~ 5 this orientation is 1.3-2x faster than (m, D) @ (D,
+    # k) in MKL on one and two threads, and a plain matmul and an add beat addmm
+    minus_twice = -2.0 * centroids
     labels = torch.empty(points.count, dtype=torch.long, device=points.device)
     distances = torch.empty(points.count, device=points.device)
     sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
     counts = torch.zeros(k, dtype=torch.float64, device=points.device)
-    if accumulate:
-        # the sums run point by point in float64, so that they do not depend on the chunks or
-        # on how the points are sharded (up to the rounding of one float64 addition per rank)
+    if accumulate and previous is None:  # a reused buffer: a new one per chunk page-faults
         rows = min(_CHUNK_ROWS, max(points.count, 1))
         wide = torch.empty(rows, points.dim, dtype=torch.float64, device=points.device)
     for where, chunk in points.chunks():
         # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
-        partial = (chunk @ minus_twice).add_(centroid_norms)
-        best, nearest = partial.min(dim=1)
+        partial = (minus_twice @ chunk.T).add_(centroid_norms)
+        best, nearest = partial.min(dim=0)
         labels[where] = nearest
         distances[where] = (best + points.norms[where]).clamp(min=0)
-        if accumulate:
+        if not accumulate:
+            continue
+        # the sums run point by point in float64, so that they do not depend on the chunks or
+        # on how the points are sharded (up to the rounding of one float64 addition per rank)
+        if previous is None:
             sums.index_add_(0, nearest, wide[: chunk.shape[0]].copy_(chunk))
             counts += torch.bincount(nearest, minlength=k)
+            continue
+        left = previous[where]
+        moved = (nearest != left).nonzero().squeeze(1)
+        if moved.numel():
+            rows = chunk[moved].double()
+            sums.index_add_(0, nearest[moved], rows).index_add_(0, left[moved], rows, alpha=-1)
+            counts += torch.bincount(nearest[moved], minlength=k)
+            counts -= torch.bincount(left[moved], minlength=k)
     if accumulate:
         points.all_reduce(sums)
         points.all_reduce(counts)
@@ -215,8 +237,8 @@ def assign(
 @torch.no_grad()
 def lloyd(points: Points, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
     r"""Lloyd's k-means: ``niter`` rounds of assignment and $\mu_j = \frac{1}{|C_j|}\sum_{f_i
-    \in C_j} f_i$ (sums in float64), an empty cluster re-seeded with the point farthest from
-    its centroid.
+    \in C_j} f_i$ (sums in float64, updated by the points that moved), an empty cluster
+    re-seeded with the point farthest from its centroid.
 
     ``initial`` and the centroids are in the units of the points as read (``points.scale``
     times the data's).
@@ -229,13 +251,23 @@ def lloyd(points: Points, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
         ``(count,)`` int64 nearest centroid of this rank's points.
     """
     centroids = initial.float().to(points.device)
+    k = centroids.shape[0]
+    # the sums and counts of the clusters as last assigned (``labels``), kept up to date
+    sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
+    counts = torch.zeros(k, dtype=torch.float64, device=points.device)
+    labels: Tensor | None = None
     for _ in range(niter):
-        _, distances, sums, counts = assign(points, centroids, accumulate=True)
-        empty = (counts == 0).nonzero().squeeze(1)
+        labels, distances, sums_change, counts_change = assign(
+            points, centroids, accumulate=True, previous=labels
+        )
+        sums += sums_change
+        counts += counts_change
+        means, sizes = sums.clone(), counts.clone()
+        empty = (sizes == 0).nonzero().squeeze(1)
         if empty.numel():
             far = points.farthest(distances, empty.numel())
-            sums[empty], counts[empty] = points.at(far).double(), 1.0
-        centroids = (sums / counts.unsqueeze(1)).float()
+            means[empty], sizes[empty] = points.at(far).double(), 1.0
+        centroids = (means / sizes.unsqueeze(1)).float()
     return centroids, assign(points, centroids, accumulate=False)[0]
 
 
@@ -274,7 +306,7 @@ def seed(points: Points, num_clusters: int, generator: torch.Generator) -> Tenso
             picks = _inverse_cdf(points, cumulative, ends, uniform.to(points.device) * ends[-1])
         candidates = points.at(picks.to(points.device).clamp(max=points.total - 1))
         potentials = torch.minimum(closest, points.squared_distances(candidates))  # (c, count)
-        best = int(points.all_reduce(potentials.double().sum(1)).argmin())
+        best = int(points.all_reduce(potentials.sum(1, dtype=torch.float64)).argmin())
         centroids.append(candidates[best])
         closest = potentials[best]
     return torch.stack(centroids)
