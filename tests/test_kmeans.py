@@ -204,3 +204,24 @@ def test_adjusted_rand_index_edge_cases() -> None:
     distinct = torch.arange(5)
     assert adjusted_rand_index(distinct, distinct) == 1.0
     assert adjusted_rand_index(same, distinct) == adjusted_rand_score([0] * 5, list(range(5)))
+
+
+def test_a_points_distances_do_not_depend_on_the_threads_or_its_chunk(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Sharded ranks run one thread each and read their block in chunks that start elsewhere
+    than one process's: every point's squared distances, and so its label, must come out bit
+    for bit the same, or points near a boundary change clusters between the two."""
+    generator = torch.Generator().manual_seed(5)
+    features = torch.randn(3000, 128, generator=generator)
+    centroids = torch.randn(5, 128, generator=generator)
+    threads = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        _, whole, _, _ = kmeans.assign(Points(features), centroids, accumulate=False)
+        torch.set_num_threads(1)
+        monkeypatch.setattr(kmeans, "_CHUNK_ROWS", 700)  # chunks start at other points
+        _, block, _, _ = kmeans.assign(Points(features[1234:]), centroids, accumulate=False)
+    finally:
+        torch.set_num_threads(threads)
+    assert torch.equal(block, whole[1234:])

@@ -196,10 +196,11 @@ def assign(
         (or their changes since ``previous``).
     """
     k = centroids.shape[0]
-    centroid_norms = (centroids * centroids).sum(1, keepdim=True)
-    # (k, m) = (k, D) @ (D, m): for k ~ 5 this orientation is 1.3-2x faster than (m, D) @ (D,
-    # k) in MKL on one and two threads, and a plain matmul and an add beat addmm
-    minus_twice = -2.0 * centroids
+    centroid_norms = (centroids * centroids).sum(1)
+    # (m, D) @ (D, k), a plain matmul and an add (faster than addmm for k ~ 5 columns): in MKL a
+    # point's distances then do not depend on its chunk or the threads, so the labels are the
+    # same however the points are sharded; (k, D) @ (D, m) is faster but moves boundary points
+    minus_twice = -2.0 * centroids.T
     labels = torch.empty(points.count, dtype=torch.long, device=points.device)
     distances = torch.empty(points.count, device=points.device)
     sums = torch.zeros(k, points.dim, dtype=torch.float64, device=points.device)
@@ -209,8 +210,8 @@ def assign(
         wide = torch.empty(rows, points.dim, dtype=torch.float64, device=points.device)
     for where, chunk in points.chunks():
         # ||x - c||^2 = ||x||^2 - 2 x.c + ||c||^2; ||x||^2 does not change the argmin
-        partial = (minus_twice @ chunk.T).add_(centroid_norms)
-        best, nearest = partial.min(dim=0)
+        partial = (chunk @ minus_twice).add_(centroid_norms)
+        best, nearest = partial.min(dim=1)
         labels[where] = nearest
         distances[where] = (best + points.norms[where]).clamp(min=0)
         if not accumulate:
