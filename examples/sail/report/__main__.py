@@ -1,5 +1,0 @@
-"""``python -m examples.sail.report``."""
-
-from .cli import main
-
-main()
