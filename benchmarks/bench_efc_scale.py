@@ -11,8 +11,8 @@ are compared (ARI, points moved) with Lloyd's algorithm computed in float64 thro
 same seeds. faiss is timed as EFC's ``backend="faiss"`` on the same rows and seeds (k-means++
 seeding and the float32 copy it clusters included, as in ours), its copy counted in its memory.
 First, the user's path in a fresh process: the defaults but ``bank_dtype=torch.float16``, the
-bank filled through ``update`` in chunks of 500,000 rows, then ``step``, with its peak resident
-memory counted from before the bank was allocated.
+bank filled through ``update`` in chunks of 500,000 rows, then ``recluster_if_due``, with its
+peak resident memory counted from before the bank was allocated.
 """
 
 from __future__ import annotations
@@ -30,8 +30,8 @@ from pathlib import Path
 import torch
 
 from longtail_contrast import EvolvingFeatureClustering
-from longtail_contrast.clustering import adjusted_rand_index
-from longtail_contrast.kmeans import Points, seed
+from longtail_contrast.kmeans import Points, seed_centroids
+from longtail_contrast.metrics import adjusted_rand_index
 
 CLUSTERS, NITER, GENERATION_ROWS = 5, 20, 100_000
 
@@ -131,7 +131,7 @@ def rank_main(rank: int, world: int, rows: int, dim: int, folder: str) -> None:
 def user_path_main(_: int, rows: int, dim: int, threads: int, folder: str) -> None:
     """(In a fresh process) the path a user takes: the defaults but ``bank_dtype=float16``
     (``backend="auto"``), the bank filled through `update` in chunks of 500,000 rows, then
-    `step`; the re-clustering's seconds and the peak resident memory through `step`, counted
+    `recluster_if_due`; the re-clustering's seconds and the peak resident memory through it, counted
     from before the bank was allocated."""
     torch.set_num_threads(threads)
     before = _resident()
@@ -145,7 +145,7 @@ def user_path_main(_: int, rows: int, dim: int, threads: int, folder: str) -> No
     del features
     with PeakMemory() as memory:
         start = time.perf_counter()
-        assert efc.step(1)
+        assert efc.recluster_if_due(1)
         seconds = time.perf_counter() - start
     bank = efc.bank.numel() * efc.bank.element_size()
     result = {"seconds": seconds, "bank_gib": bank / 2**30, "labels": labels_digest(efc),
@@ -156,9 +156,9 @@ def user_path_main(_: int, rows: int, dim: int, threads: int, folder: str) -> No
 
 def float64_lloyd(points: Points, seed_value: int) -> torch.Tensor:
     """``(n,)`` labels of Lloyd's algorithm computed in float64 throughout from EFC's k-means++
-    seeds (`seed` with its generator): the reference the fast path's labels are compared with.
-    An empty cluster keeps its centroid (none empties on these blobs)."""
-    centroids = seed(points, CLUSTERS, torch.Generator().manual_seed(seed_value)).double()
+    seeds (`seed_centroids` with its generator): the reference that the fast path's labels are
+    compared with. An empty cluster keeps its centroid (none empties on these blobs)."""
+    centroids = seed_centroids(points, CLUSTERS, torch.Generator().manual_seed(seed_value)).double()
     labels = torch.empty(points.count, dtype=torch.long)
     for _ in range(NITER + 1):  # NITER updates, then the final assignment
         sums = torch.zeros_like(centroids)
@@ -207,8 +207,8 @@ def main() -> None:
         user = json.loads(Path(folder, "user.json").read_text())
     allowed = 1.5 * user["bank_gib"] + 1.0
     print(
-        f"default path (update in chunks of 500,000, then step; backend='auto'), "
-        f"{args.threads} threads: {user['seconds']:.1f} s, peak through step "
+        f"default path (update in chunks of 500,000, then recluster_if_due; backend='auto'), "
+        f"{args.threads} threads: {user['seconds']:.1f} s, peak through it "
         f"{user['peak_gib']:.2f} GiB above the process before the bank (goal <= 1.5x the bank "
         f"+ 1 GiB = {allowed:.2f} GiB), labels {user['labels']} {user['sizes']}",
         flush=True,

@@ -93,7 +93,7 @@ class HiVT:
         if kind != "alone":
             add_sail(model, model.local_encoder, model.hparams.embed_dim, scenes * agents, kind)
             model.decoder = FusedDecoder(model.decoder, model.objective)
-            model.fusion = OutputCapture(model.objective.attribute_head)
+            model.fusion = OutputCapture(model.objective.attribute_heads)
         model.max_agents = agents
         return model
 

@@ -34,9 +34,10 @@ from _timing import cpu_name, interleaved_medians
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's examples/
 
+from examples.sail.data.prepared import prepare
 from examples.sail.data.samples import AgentSamples, keep_nearest, to_frame
 from examples.sail.model.predictor import SAILConfig
-from examples.sail.training.trainer import PARTS, TrainConfig, Trainer, _Batches, prepare
+from examples.sail.training.trainer import PARTS, TrainConfig, Trainer, _Batches
 
 HISTORY, FUTURE, NEIGHBOURS, MODES, DT = 8, 12, 16, 20, 0.4
 PEOPLE, TARGETS = 39, 9  # per window, as ETH/UCY's

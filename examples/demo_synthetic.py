@@ -157,7 +157,7 @@ def main() -> None:
             totals["fdcl"] += loss_fdcl.item()
         amcl_mean = totals["amcl"] / steps_per_epoch
         fdcl_mean = totals["fdcl"] / steps_per_epoch
-        clustered = efc.step(epoch + 1)
+        clustered = efc.recluster_if_due(epoch + 1)
         agreement = adjusted_rand_score(labels, efc.labels(torch.arange(args.samples)))
         print(
             f"epoch {epoch + 1:2d}  AMCL {amcl_mean:.4f}  FDCL {fdcl_mean:.4f}  "

@@ -4,4 +4,4 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
-.venv/bin/python -m examples.sail.demo "$@"
+.venv/bin/python -m examples.sail demo "$@"

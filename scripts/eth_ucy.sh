@@ -11,7 +11,7 @@ if [ $# -ne 1 ]; then
 fi
 root="$1"
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
-benchmark() { .venv/bin/python -m examples.sail.eth_ucy_benchmark --root "$root" "$@"; }
+benchmark() { .venv/bin/python -m examples.sail benchmark --root "$root" "$@"; }
 
 # the budget of the tables: every variant with seed 0, the headline pair (0, F) and the
 # diagnostic H with two more seeds, the ablations with one more

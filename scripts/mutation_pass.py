@@ -1,9 +1,11 @@
-"""A mutation pass over the losses, EFC, the attributes, the heads and the objective.
+"""A mutation pass over the library: the losses, EFC and its k-means, the attributes, the heads,
+the objective, the checks, the sampler, the indexing, the augmentation and the pretrained
+loader.
 
 Each mutation changes one expression of the library (a default, an operator, a sign, a
 comparison); the pass applies it alone, runs the tests of that module and restores the file. A
 mutation that no test notices *survives*: either a test is missing or the change is
-equivalent. Run ``python scripts/mutation_pass.py`` from the repository root (about 15 minutes
+equivalent. Run ``python scripts/mutation_pass.py`` from the repository root (about 30 minutes
 on 2 cores); ``--only NAME`` runs one mutation. It prints one line per mutation and the count.
 """
 
@@ -34,6 +36,9 @@ AMCL, FDCL = (
 )
 EFC = ("tests/test_clustering.py", "tests/test_kmeans.py")
 HEADS, OBJECTIVE = ("tests/test_heads.py",), ("tests/test_objective.py",)
+SHARDED_SEEDING = (
+    "tests/test_distributed.py::test_sharded_seeding_equals_one_process_bit_for_bit",
+)
 ATTRIBUTES = (
     "tests/attributes/test_attributes.py",
     "tests/attributes/test_tails.py",
@@ -51,7 +56,7 @@ MUTATIONS = (
     Mutation("amcl enqueue in eval mode", "losses/amcl.py", "if enqueue and self.training:",
              "if enqueue:", AMCL),
     Mutation("amcl positive unnormalised", "losses/amcl.py",
-             "k = F.normalize(key.to(dtype), dim=1)", "k = key.to(dtype)", AMCL),
+             "k = unit_vectors(key.to(dtype), dim=1)", "k = key.to(dtype)", AMCL),
     # FDCL
     Mutation("fdcl default alpha", "losses/fdcl.py", "alpha: float = 1 / 7",
              "alpha: float = 1 / 5", FDCL),
@@ -69,7 +74,7 @@ MUTATIONS = (
              "if epoch < self.warmup_epochs or", "if epoch < self.warmup_epochs - 1 or", EFC),
     Mutation("efc off-schedule clustering", "clustering.py",
              "% self.recluster_every == 0", "% self.recluster_every != 1", EFC),
-    Mutation("efc ARI sign", "clustering.py", "2.0 * (tp * tn - fn * fp)",
+    Mutation("efc ARI sign", "metrics.py", "2.0 * (tp * tn - fn * fp)",
              "2.0 * (tp * tn + fn * fp)", EFC),
     Mutation("kmeans++ one candidate fewer", "kmeans.py",
              "num_candidates = 2 + int(math.log(num_clusters))",
@@ -82,8 +87,8 @@ MUTATIONS = (
     Mutation("kmeans assignment by the farthest centroid", "kmeans.py",
              "best, nearest = partial.min(dim=1)", "best, nearest = partial.max(dim=1)", EFC),
     # attribute heads
-    Mutation("heads gate tanh", "heads.py", "gates = torch.sigmoid(self.gate(scene))",
-             "gates = torch.tanh(self.gate(scene))", HEADS),
+    Mutation("heads gate tanh", "heads.py", "return torch.sigmoid(self.gate(scene))",
+             "return torch.tanh(self.gate(scene))", HEADS),
     Mutation("heads fused minus", "heads.py", "fused = context + gated.unsqueeze(1)",
              "fused = context - gated.unsqueeze(1)", HEADS),
     Mutation("heads scene max", "heads.py", "        return context.mean(dim=1)",
@@ -95,8 +100,8 @@ MUTATIONS = (
     Mutation("attributes contact floor squared twice", "attributes/measures.py",
              "floor = contact_distance**2", "floor = contact_distance**4", ATTRIBUTES),
     Mutation("attributes complexity weights swapped", "attributes/measures.py",
-             "return alpha * components.max_jerk + beta * components.max_yaw_rate",
-             "return beta * components.max_jerk + alpha * components.max_yaw_rate", ATTRIBUTES),
+             "alpha * components.max_jerk + beta * components.max_yaw_rate",
+             "beta * components.max_jerk + alpha * components.max_yaw_rate", ATTRIBUTES),
     # objective
     Mutation("objective lambda 1 = 0.5", "objective.py",
              "lambdas: tuple[float, float, float] = (1.0, 1.0, 0.1)",
@@ -112,6 +117,56 @@ MUTATIONS = (
     Mutation("objective default momentum", "objective.py",
              "momentum: tuple[float, float] = (0.95, 0.999)",
              "momentum: tuple[float, float] = (0.9, 0.999)", OBJECTIVE),
+    Mutation("objective fuse ignores valid", "objective.py",
+             "return self.attribute_heads(context, valid=valid)",
+             "return self.attribute_heads(context)", OBJECTIVE),
+    Mutation("objective FDCL key projected twice", "objective.py",
+             "if second is view and self.projection is not None:",
+             "if self.projection is not None:", OBJECTIVE),
+    # written since the pass was made: k-means on shards and its running sums, the helpers,
+    # the checks, the sampler, the indexing, the augmentation, the pretrained loader
+    Mutation("kmeans sharded draws in local positions", "kmeans.py",
+             "picks[mine] = points.offset + local.clamp(max=points.count - 1)",
+             "picks[mine] = local.clamp(max=points.count - 1)", SHARDED_SEEDING),
+    Mutation("kmeans moved points stay in their old sum", "kmeans.py",
+             "sums.index_add_(0, nearest[moved], moving).index_add_(0, left[moved], moving, "
+             "alpha=-1)", "sums.index_add_(0, nearest[moved], moving)", EFC),
+    Mutation("kmeans moved points stay in their old count", "kmeans.py",
+             "counts -= torch.bincount(left[moved], minlength=k)",
+             "counts -= 0 * torch.bincount(left[moved], minlength=k)", EFC),
+    Mutation("scaling bound 2^31", "_scaling.py", "SAFE_EXPONENT = 32", "SAFE_EXPONENT = 31",
+             ("tests/test_scaling.py",)),
+    Mutation("masked logits without the dummy row", "losses/_masked.py",
+             ".masked_fill(~has, 0.0), has", ", has",
+             (*AMCL, *FDCL, "tests/losses/test_masked.py")),
+    Mutation("mlp last layer not zeroed", "_layers.py", "    if zero_last:", "    if False:",
+             ("tests/augment/test_augmenter.py",)),
+    Mutation("connected zero through the sum", "checks.py",
+             "return (tensor.reshape(-1)[:1] * 0).sum()", "return tensor.sum() * 0",
+             ("tests/test_checks.py",)),
+    Mutation("check_count takes floats", "checks.py",
+             "if isinstance(value, bool) or not isinstance(value, numbers.Integral):",
+             "if isinstance(value, bool):", ("tests/test_checks.py",)),
+    Mutation("subset means over the complement", "metrics.py", "count = int(mask.sum())",
+             "count = int((~mask).sum())", ("tests/test_metrics.py",)),
+    Mutation("last valid step is the first", "attributes/_kinematics.py",
+             "return torch.where(valid, steps, -1).amax(dim=-1)",
+             "return torch.where(valid, steps, -1).amin(dim=-1)",
+             (*ATTRIBUTES, "tests/test_metrics.py")),
+    Mutation("constant velocity ignores the step before last", "attributes/flat.py",
+             "(history_valid[:, -1] & history_valid[:, -2])", "history_valid[:, -1]",
+             ATTRIBUTES),
+    Mutation("sampler weights by cluster size", "samplers.py",
+             "return 1.0 / sizes[group_of_sample].to(torch.float64)",
+             "return sizes[group_of_sample].to(torch.float64)", ("tests/test_samplers.py",)),
+    Mutation("agent offsets shifted by a scene", "indexing.py",
+             "offsets[1:] = counts.long().cumsum(0)", "offsets[:-1] = counts.long().cumsum(0)",
+             ("tests/test_indexing.py",)),
+    Mutation("augmentation drops the last point", "augment/functional.py",
+             "keep = keep | _last_valid(valid)", "keep = keep", ("tests/augment/test_augment.py",)),
+    Mutation("pretrained accepts tensors it does not have", "integrations/pretrained.py",
+             "if missing or unexpected:", "if missing:",
+             ("tests/integrations/test_pretrained.py",)),
 )  # fmt: skip
 
 

@@ -8,7 +8,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 root="$1"
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
-benchmark() { .venv/bin/python -m examples.sail.eth_ucy_benchmark --root "$root" "$@"; }
+benchmark() { .venv/bin/python -m examples.sail benchmark --root "$root" "$@"; }
 
 # ETH/UCY: 0, F (the objective's defaults), Fw and Fp (chosen on validation windows) on five
 # seeds, the option Fn on seed 0; variant 0 of seed 5 ranks the pooled tails
@@ -18,18 +18,18 @@ benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
     --report docs/results/mode_scorer --heldout-seed 5
 
 # the generated world, labelled by construction (a database in data/nuscenes-study/)
-.venv/bin/python -m examples.sail.synthetic_study --out results/synthetic \
+.venv/bin/python -m examples.sail synthetic-study --out results/synthetic \
     --variants 0 F Fp --seeds 0 1 2
-.venv/bin/python -m examples.sail.synthetic_study --out results/synthetic --variants 0 --seeds 5
+.venv/bin/python -m examples.sail synthetic-study --out results/synthetic --variants 0 --seeds 5
 
 # the converged study: each run passes over its training windows until validation stops
 # improving (Budget.converged); 0 and F on every scene and seed first, then variant 0 of seed 5,
 # then the generated world stopped on a validation world of its own
 benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1 2 3 4
 benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
-.venv/bin/python -m examples.sail.synthetic_study --converged --out results/synthetic_converged \
+.venv/bin/python -m examples.sail synthetic-study --converged --out results/synthetic_converged \
     --variants 0 F --seeds 0 1 2 3 4 5
 
-.venv/bin/python -m examples.sail.study --eth-ucy results/eth_ucy_modes \
+.venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
     --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
     --synthetic-converged results/synthetic_converged --out docs/results

@@ -282,7 +282,7 @@ def efc_run(rank: int, backend: str) -> dict[str, Any]:
     for epoch in range(EFC_EPOCHS):
         for call in range(len(EFC_CALL_INDICES[rank])):
             efc.update(*efc_batch(rank, epoch, call))
-        clustered = efc.step(epoch)
+        clustered = efc.recluster_if_due(epoch)
         epochs.append({"clustered": bool(clustered), **efc_snapshot(efc)})
     return {"epochs": epochs}
 
@@ -328,7 +328,7 @@ def shard_worker(rank: int, world: int) -> dict[str, Any]:
     for epoch in range(SHARD_EPOCHS):
         for call in range(SHARD_CALLS):
             efc.update(*shard_batch(world, rank, epoch, call))
-        clustered = efc.step(epoch)
+        clustered = efc.recluster_if_due(epoch)
         epochs.append({"clustered": bool(clustered), **efc_snapshot(efc)})
     state = {name: value.clone() for name, value in efc.state_dict().items()}
     restored = make_sharded_efc(world)
@@ -474,7 +474,7 @@ def objective_ddp_worker(rank: int) -> dict[str, Any]:
         "shard_start": net.objective.efc.shard_start,
         "assignments": net.objective.efc.assignments.clone(),
         "encoder": net.encoder[0].weight.detach().clone(),
-        "heads": next(net.objective.attribute_head.parameters()).detach().clone(),
+        "heads": next(net.objective.attribute_heads.parameters()).detach().clone(),
     }
 
 
@@ -495,10 +495,10 @@ def seeding_points() -> torch.Tensor:
 
 
 def seeding_worker(rank: int) -> dict[str, Any]:
-    from longtail_contrast.kmeans import Points, seed
+    from longtail_contrast.kmeans import Points, seed_centroids
 
     rows = seeding_points()
     start = sum(SEEDING_SIZES[:rank])
     block = rows[start : start + SEEDING_SIZES[rank]]
     points = Points(block, sharded=True)
-    return {"centroids": seed(points, 5, torch.Generator().manual_seed(7))}
+    return {"centroids": seed_centroids(points, 5, torch.Generator().manual_seed(7))}

@@ -194,7 +194,7 @@ ENTRIES: dict[str, Entry] = {
         {"features": "float tensor", "indices": "index tensor"},
     ),
     "EvolvingFeatureClustering.step": (
-        lambda epoch: clustered().step(epoch), lambda: {"epoch": 0}, {"epoch": "count"},
+        lambda epoch: clustered().recluster_if_due(epoch), lambda: {"epoch": 0}, {"epoch": "count"},
     ),
     "EvolvingFeatureClustering.labels": (
         lambda indices: clustered().labels(indices),

@@ -64,7 +64,7 @@ def trajectories(n: int = 2, steps: int = 5, value: float = 0.0) -> torch.Tensor
 # (case, call, exception, message): each call must raise exactly this
 REFUSED: list[tuple[str, Callable[[], object], type[Exception], str]] = [
     # accepted silently before
-    ("AMCLLoss(dim=16.7)", lambda: AMCLLoss(16.7), ValueError, "dim must be an integer"),
+    ("AMCLLoss(dim=16.7)", lambda: AMCLLoss(16.7), TypeError, "dim must be an integer"),
     ("sampler label -2", lambda: list(sampler()), ValueError, "label of -2"),
     ("agent_indices scene -1", lambda: flat(torch.tensor([-1, 0])), ValueError, "scene_indices"),
     ("agent_indices scene 2**62", lambda: flat(torch.tensor([0, 2**62])), ValueError, "overflow"),
@@ -107,24 +107,24 @@ REFUSED: list[tuple[str, Callable[[], object], type[Exception], str]] = [
         "StateCategory values",
     ),
     # obscure errors before
-    ("AMCLLoss(dim=nan)", lambda: AMCLLoss(NAN), ValueError, "dim must be an integer"),
+    ("AMCLLoss(dim=nan)", lambda: AMCLLoss(NAN), TypeError, "dim must be an integer"),
     (
         "EFC(num_clusters=nan)",
         lambda: EvolvingFeatureClustering(10, 4, num_clusters=NAN),
-        ValueError,
+        TypeError,
         "num_clusters must be an integer",
     ),
     (
-        "efc.step(nan)",
-        lambda: EvolvingFeatureClustering(10, 4).step(NAN),
-        ValueError,
+        "efc.recluster_if_due(nan)",
+        lambda: EvolvingFeatureClustering(10, 4).recluster_if_due(NAN),
+        TypeError,
         "epoch must be an integer",
     ),
-    ("sampler.set_epoch(nan)", lambda: sampler().set_epoch(NAN), ValueError, "epoch must be"),
+    ("sampler.set_epoch(nan)", lambda: sampler().set_epoch(NAN), TypeError, "epoch must be"),
     (
         "objective.on_epoch_end(nan)",
         lambda: objective().on_epoch_end(NAN),
-        ValueError,
+        TypeError,
         "epoch must be an integer",
     ),
     (

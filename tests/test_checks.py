@@ -53,9 +53,11 @@ SIZED = {
 @pytest.mark.parametrize("make", SIZED.values(), ids=SIZED.keys())
 def test_sizes_accept_numpy_integers_and_refuse_floats_and_bools(make) -> None:
     make(np.int64(4))
-    for bad in (16.7, 4.0, True, "4", 0):
-        with pytest.raises(ValueError, match="must be an integer >= 1"):
+    for bad in (16.7, 4.0, True, "4"):  # not an integer: the wrong kind
+        with pytest.raises(TypeError, match="must be an integer >= 1"):
             make(bad)
+    with pytest.raises(ValueError, match="must be an integer >= 1, got 0"):  # a wrong value
+        make(0)
 
 
 def test_check_count_returns_a_python_int_and_names_the_argument() -> None:

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 from torch import Tensor
 
 from longtail_contrast import EvolvingFeatureClustering
+from longtail_contrast.plots import plot_stability
 
 BACKENDS = ("faiss", "torch")
 EQUAL_SIZES = (200, 200, 200, 200, 200)
@@ -44,7 +45,7 @@ def clustered(
         bank_dtype=bank_dtype,
     )
     efc.update(features, torch.arange(num_samples))
-    assert efc.step(0)
+    assert efc.recluster_if_due(0)
     return efc
 
 
@@ -54,7 +55,7 @@ def all_labels(efc: EvolvingFeatureClustering) -> Tensor:
 
 def fired_epochs(efc: EvolvingFeatureClustering, epochs: Iterable[int]) -> list[int]:
     """Call ``step`` for each epoch; return the epochs at which it re-clustered."""
-    return [epoch for epoch in epochs if efc.step(epoch)]
+    return [epoch for epoch in epochs if efc.recluster_if_due(epoch)]
 
 
 def cloned_state(efc: EvolvingFeatureClustering) -> dict[str, Tensor]:
@@ -90,7 +91,7 @@ def run_loose_epochs(efc: EvolvingFeatureClustering, epochs: Iterable[int]) -> l
     history = []
     for epoch in epochs:
         efc.update(*loose_epoch_batch(epoch))
-        if efc.step(epoch):
+        if efc.recluster_if_due(epoch):
             history.append(all_labels(efc))
     return history
 
@@ -319,24 +320,24 @@ def test_step_twice_in_the_same_epoch_fires_once() -> None:
 def test_step_before_any_update_does_not_fire_and_changes_nothing() -> None:
     efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     before = cloned_state(efc)
-    assert not efc.step(10)
+    assert not efc.recluster_if_due(10)
     assert_same_state(cloned_state(efc), before)
 
 
 def test_step_fires_once_samples_are_seen_in_an_epoch_that_had_none() -> None:
     efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
-    assert not efc.step(10)
+    assert not efc.recluster_if_due(10)
     efc.update(torch.randn(50, 2), torch.arange(50))
-    assert efc.step(10)
+    assert efc.recluster_if_due(10)
 
 
 def test_step_off_schedule_returns_false_and_changes_nothing() -> None:
     efc = EvolvingFeatureClustering(50, 2, num_clusters=2, warmup_epochs=10, recluster_every=5)
     efc.update(torch.randn(50, 2), torch.arange(50))
-    assert efc.step(10)
+    assert efc.recluster_if_due(10)
     efc.update(torch.randn(50, 2), torch.arange(50))
     before = cloned_state(efc)
-    assert not efc.step(12)
+    assert not efc.recluster_if_due(12)
     assert_same_state(cloned_state(efc), before)
 
 
@@ -346,7 +347,7 @@ def test_step_off_schedule_returns_false_and_changes_nothing() -> None:
 def test_labels_are_minus_one_before_the_first_clustering() -> None:
     efc = EvolvingFeatureClustering(30, 2, num_clusters=3, warmup_epochs=10)
     efc.update(torch.randn(30, 2), torch.arange(30))
-    efc.step(5)
+    efc.recluster_if_due(5)
     assert torch.equal(all_labels(efc), torch.full((30,), -1))
 
 
@@ -354,7 +355,7 @@ def test_labels_are_minus_one_for_samples_not_seen_at_the_last_clustering() -> N
     features, _, _ = make_blobs((40, 40, 40), dim=3)
     efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, recluster_every=2)
     efc.update(features[:80], torch.arange(80))
-    assert efc.step(0)
+    assert efc.recluster_if_due(0)
     efc.update(features[80:], torch.arange(80, 120))
     labels = all_labels(efc)
     assert (labels[:80] >= 0).all()
@@ -365,9 +366,9 @@ def test_samples_seen_since_the_last_clustering_get_labels_at_the_next() -> None
     features, _, _ = make_blobs((40, 40, 40), dim=3)
     efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, recluster_every=2)
     efc.update(features[:80], torch.arange(80))
-    assert efc.step(0)
+    assert efc.recluster_if_due(0)
     efc.update(features[80:], torch.arange(80, 120))
-    assert efc.step(2)
+    assert efc.recluster_if_due(2)
     assert (all_labels(efc) >= 0).all()
 
 
@@ -487,7 +488,7 @@ def test_rewriting_the_bank_in_a_permuted_order_keeps_every_label(
     order = torch.randperm(len(features), generator=torch.Generator().manual_seed(seed))
     for chunk in order.split(7):
         efc.update(features[chunk], chunk)
-    assert efc.step(1)
+    assert efc.recluster_if_due(1)
     assert torch.equal(all_labels(efc), before)
 
 
@@ -506,7 +507,7 @@ def test_label_ids_follow_the_centroids_not_the_row_order(backend: str) -> None:
     assert_blobs_recovered(before, truth)
     perm = torch.randperm(len(features), generator=torch.Generator().manual_seed(0))
     efc.update(features, perm)
-    assert efc.step(1)
+    assert efc.recluster_if_due(1)
     after = all_labels(efc)
     assert_blobs_recovered(after[perm], truth)
     assert torch.equal(after[perm], before)
@@ -531,7 +532,7 @@ def test_label_ids_do_not_depend_on_the_kmeans_seed(
         seed=other_seed,
     )
     second.load_state_dict(first.state_dict())
-    assert second.step(1)
+    assert second.recluster_if_due(1)
     assert_blobs_recovered(all_labels(second), truth)
     assert torch.equal(all_labels(second), all_labels(first))
 
@@ -545,7 +546,7 @@ def test_small_drift_of_every_blob_keeps_every_label(backend: str, sizes: tuple[
     assert_blobs_recovered(before, truth)
     shifts = torch.randn(5, 4, generator=torch.Generator().manual_seed(1))
     efc.update(features + shifts[truth], torch.arange(len(features)))
-    assert efc.step(1)
+    assert efc.recluster_if_due(1)
     assert_blobs_recovered(all_labels(efc), truth)
     assert torch.equal(all_labels(efc), before)
 
@@ -556,7 +557,7 @@ def test_small_drift_records_stability_one(backend: str) -> None:
     efc = clustered(features, backend=backend, num_clusters=5)
     shifts = torch.randn(5, 4, generator=torch.Generator().manual_seed(2))
     efc.update(features + shifts[truth], torch.arange(len(features)))
-    assert efc.step(1)
+    assert efc.recluster_if_due(1)
     assert efc.stability == [pytest.approx(1.0)]
 
 
@@ -619,7 +620,7 @@ def test_plot_stability_shows_one_point_per_reclustering_at_its_epoch() -> None:
 
     efc = loose_module()
     run_loose_epochs(efc, range(31))
-    ax = efc.plot_stability()
+    ax = plot_stability(efc.cluster_epochs[1:].tolist(), efc.stability)
     try:
         assert isinstance(ax, Axes)
         epochs = [float(epoch) for epoch in efc.cluster_epochs.tolist()[1:]]
@@ -639,10 +640,16 @@ def test_plot_stability_draws_on_the_given_axes() -> None:
     run_loose_epochs(efc, range(31))
     figure, ax = plt.subplots()
     try:
-        assert efc.plot_stability(ax=ax) is ax
-        assert len(ax.lines) + len(ax.collections) >= 1
+        epochs = efc.cluster_epochs[1:].tolist()
+        assert plot_stability(epochs, efc.stability, ax=ax, label="run") is ax
+        assert len(ax.lines) == 1 and ax.lines[0].get_label() == "run"
     finally:
         plt.close(figure)
+
+
+def test_plot_stability_refuses_epochs_and_aris_of_different_lengths() -> None:
+    with pytest.raises(ValueError, match="epochs and aris must be as long, got 2 and 1"):
+        plot_stability([5, 10], [0.5])
 
 
 # ---------------------------------------------------------------------------- degenerate banks
@@ -655,7 +662,7 @@ def test_more_clusters_than_seen_samples(backend: str, num_seen: int) -> None:
         20, 3, num_clusters=5, warmup_epochs=0, recluster_every=1, backend=backend
     )
     efc.update(torch.randn(num_seen, 3), torch.arange(num_seen))
-    assert efc.step(0)
+    assert efc.recluster_if_due(0)
     labels = all_labels(efc)
     assert ((labels[:num_seen] >= 0) & (labels[:num_seen] < 5)).all()
     assert torch.equal(labels[num_seen:], torch.full((20 - num_seen,), -1))

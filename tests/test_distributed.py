@@ -358,7 +358,7 @@ def efc_reference(efc_backend: str) -> list[dict[str, Any]]:
         for call in range(len(workers.EFC_CALL_INDICES[0])):
             parts = [workers.efc_batch(r, epoch, call) for r in range(WORLD)]
             efc.update(*(torch.cat(tensors) for tensors in zip(*parts, strict=True)))
-        clustered = efc.step(epoch)
+        clustered = efc.recluster_if_due(epoch)
         epochs.append({"clustered": bool(clustered), **workers.efc_snapshot(efc)})
     return epochs
 
@@ -462,7 +462,7 @@ def shard_reference(shard_world: int) -> list[dict[str, Any]]:
         for call in range(workers.SHARD_CALLS):
             parts = [workers.shard_batch(shard_world, r, epoch, call) for r in range(shard_world)]
             efc.update(*(torch.cat(tensors) for tensors in zip(*parts, strict=True)))
-        clustered = efc.step(epoch)
+        clustered = efc.recluster_if_due(epoch)
         epochs.append({"clustered": bool(clustered), **workers.efc_snapshot(efc)})
     return epochs
 
@@ -583,9 +583,9 @@ def test_objective_trains_under_ddp_without_unused_parameters(objective_results:
 def test_sharded_seeding_equals_one_process_bit_for_bit(tmp_path: Path) -> None:
     """k-means++ draws in the global order: with rank 0 holding 3 points and rank 1 the
     other 4,000, every rank's centroids equal one process's seeding of all the rows."""
-    from longtail_contrast.kmeans import Points, seed
+    from longtail_contrast.kmeans import Points, seed_centroids
 
     results = spawn(tmp_path / "seeding", "seeding_worker")
-    expected = seed(Points(workers.seeding_points()), 5, torch.Generator().manual_seed(7))
+    expected = seed_centroids(Points(workers.seeding_points()), 5, torch.Generator().manual_seed(7))
     for rank, result in enumerate(results):
         assert identical(result["centroids"], expected), rank

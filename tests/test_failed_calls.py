@@ -137,7 +137,7 @@ def clustering(data: st.DataObject, backend: str = "torch") -> EvolvingFeatureCl
     for epoch in range(data.draw(st.integers(0, 3), label="epochs")):
         rows = data.draw(st.integers(1, 12), label="rows")
         efc.update(keys(data, rows), torch.randperm(12)[:rows])
-        efc.step(epoch + 1)
+        efc.recluster_if_due(epoch + 1)
     return efc
 
 
@@ -157,7 +157,7 @@ def test_a_failed_schedule_step_leaves_the_clustering_as_it_was(
     data: st.DataObject, epoch: object
 ) -> None:
     efc = clustering(data)
-    fails_cleanly(efc, lambda: efc.step(epoch))  # type: ignore[arg-type]
+    fails_cleanly(efc, lambda: efc.recluster_if_due(epoch))  # type: ignore[arg-type]
     if epoch is not None:  # recluster(None) records the clustering at last_epoch
         fails_cleanly(efc, lambda: efc.recluster(epoch))  # type: ignore[arg-type]
 
@@ -178,7 +178,7 @@ def test_features_near_1e30_cluster_as_the_same_features_near_1(backend: str) ->
         efc = EvolvingFeatureClustering(21, D, num_clusters=3, warmup_epochs=0, backend=backend)
         efc.update(features * scale, torch.arange(21))
         bank = efc.bank.clone()
-        assert efc.step(0)
+        assert efc.recluster_if_due(0)
         assert torch.equal(efc.bank, bank)  # the points are scaled as read, not in the bank
         labels[scale] = efc.assignments
         torch.testing.assert_close(efc.centroids / scale, features.view(3, 7, D).mean(1)[

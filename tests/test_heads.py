@@ -393,7 +393,6 @@ def test_bad_mode_mask_raises_naming_valid(mask, error, match):
     ("kwargs", "match"),
     [
         ({"dim": 0}, "dim must be an integer >= 1"),
-        ({"dim": 8.0}, "dim must be an integer >= 1"),
         ({"dim": 10, "num_heads": 4}, "num_heads must divide dim"),
         ({"dim": 8, "num_heads": 0}, "num_heads must be an integer >= 1"),
         ({"dim": 8, "hidden": 0}, "hidden must be an integer >= 1"),
@@ -403,6 +402,11 @@ def test_bad_mode_mask_raises_naming_valid(mask, error, match):
 def test_bad_constructor_arguments_raise_naming_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
         AttributeHeads(**kwargs)
+
+
+def test_a_width_that_is_not_an_integer_is_the_wrong_kind():
+    with pytest.raises(TypeError, match=r"dim must be an integer >= 1, got 8\.0"):
+        AttributeHeads(dim=8.0)
 
 
 # ---------------------------------------------------------------------------- attribute_loss

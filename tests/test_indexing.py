@@ -64,12 +64,13 @@ def test_the_map_is_in_the_state_dict_and_restored() -> None:
 
 
 @pytest.mark.parametrize(
-    ("counts", "message"),
-    [([], "non-empty"), ([[1, 2]], "non-empty"), ([1.5, 2.0], "integers"), ([2, -1], ">= 0"),
-     ([0, 0], "at least one")],
+    ("counts", "error", "message"),
+    [([], ValueError, "at least one scene"), ([[1, 2]], ValueError, r"must be \(N,\)"),
+     ([1.5, 2.0], TypeError, "integer tensor"), ([2, -1], ValueError, ">= 0"),
+     ([0, 0], ValueError, "at least one agent")],
 )  # fmt: skip
-def test_bad_counts_are_refused(counts: list, message: str) -> None:
-    with pytest.raises(ValueError, match=message):
+def test_bad_counts_are_refused(counts: list, error: type, message: str) -> None:
+    with pytest.raises(error, match=message):
         AgentIndexMap(counts)
 
 

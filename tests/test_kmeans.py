@@ -12,8 +12,8 @@ from hypothesis import strategies as st
 from sklearn.metrics import adjusted_rand_score
 
 from longtail_contrast import EvolvingFeatureClustering, kmeans
-from longtail_contrast.clustering import adjusted_rand_index
 from longtail_contrast.kmeans import Points, kmeans_plus_plus, kmeans_torch
+from longtail_contrast.metrics import adjusted_rand_index
 
 
 def squared(a: list[float], b: list[float]) -> float:

@@ -195,7 +195,7 @@ def test_clustering_of_low_precision_features_finds_the_float32_clusters(
         ).to(amp.device)
         with amp.autocast(low):
             efc.update(batch, indices)
-            assert efc.step(0)
+            assert efc.recluster_if_due(0)
         runs.append(efc)
     full, low = runs
     assert low.bank.dtype == bank_dtype and torch.equal(
@@ -285,7 +285,7 @@ def test_a_long_tail_objective_step_under_autocast_is_finite_and_close_to_float3
     difference = float(terms["loss"].detach() - terms32["loss"].detach())
     assert abs(difference) <= amp.u / low.amcl.temperature
     assert assert_within(grad, grad32, 2 * math.sqrt(amp.u), "encoder gradient") > 0
-    heads = low.attribute_head
+    heads = low.attribute_heads
     assert heads is not None and all(bool(torch.isfinite(p.grad).all()) for p in heads.parameters())
 
 

@@ -46,7 +46,9 @@ def test_default_weights_are_the_papers() -> None:
     amcl = AMCLLoss(D, queue_size=32, num_negatives=8)
     expected = {
         "amcl": amcl(embedding, key, indices=ids),
-        "attr": attribute_loss(objective.attribute_head(embedding.unsqueeze(1)).values, attributes),
+        "attr": attribute_loss(
+            objective.attribute_heads(embedding.unsqueeze(1)).values, attributes
+        ),
         "fdcl": 0.1 * FDCLLoss()(torch.stack([embedding, view], 1), torch.full((12,), -1)),
     }
     terms = objective(embedding, ids, key=key, view=view, attributes=attributes)
@@ -64,7 +66,7 @@ def test_each_term_is_its_component_times_lambda() -> None:
     embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
     amcl = AMCLLoss(D, queue_size=32, num_negatives=8)  # a fresh queue, like the objective's
     expected_amcl = amcl(embedding, key, indices=ids, valid=valid)
-    values = objective.attribute_head(embedding.unsqueeze(1)).values
+    values = objective.attribute_heads(embedding.unsqueeze(1)).values
     expected_attr = attribute_loss(values, attributes, valid)
     pair = torch.stack([embedding, view], 1)
     expected_fdcl = FDCLLoss()(pair, torch.full((12,), -1), valid=valid)
@@ -170,7 +172,7 @@ def test_projection_head_feeds_the_contrastive_terms_only() -> None:
     )
     pair = torch.stack([head(embedding), head(view)], 1)
     expected_fdcl = 0.1 * FDCLLoss()(pair, torch.full((12,), -1))
-    values = objective.attribute_head(embedding.unsqueeze(1)).values  # on z, not g(z)
+    values = objective.attribute_heads(embedding.unsqueeze(1)).values  # on z, not g(z)
     terms = objective(embedding, ids, key=key, view=view, attributes=attributes)
     torch.testing.assert_close(terms["amcl"], expected_amcl)
     torch.testing.assert_close(terms["fdcl"], expected_fdcl)
@@ -189,15 +191,17 @@ def test_projection_head_feeds_the_contrastive_terms_only() -> None:
     restored.load_state_dict(objective.state_dict())
     for name in ("projection.0.weight", "key_projection.target.2.bias"):
         torch.testing.assert_close(restored.state_dict()[name], objective.state_dict()[name])
-    for bad in (0, 2.5, True):
-        with pytest.raises(ValueError, match="projection_dim"):
+    with pytest.raises(ValueError, match="projection_dim"):
+        make(projection_dim=0)
+    for bad in (2.5, True):
+        with pytest.raises(TypeError, match="projection_dim"):
             make(projection_dim=bad)
 
 
 def test_fuse_gives_the_decoder_the_heads_the_loss_supervises() -> None:
     heads = AttributeHeads(D)
     encoder, objective = make(attribute_heads=heads)
-    assert objective.attribute_head is heads  # shared with the predictor that owns them
+    assert objective.attribute_heads is heads  # shared with the predictor that owns them
     context = torch.randn(12, 4, D)
     fusion = objective.fuse(context)
     torch.testing.assert_close(fusion.fused, heads(context).fused)
@@ -345,7 +349,7 @@ def test_the_default_weights_are_the_papers() -> None:
     ids = torch.arange(12)
     embedding, view, key = encoder(x), encoder(x_view), objective.key(x_view)
     expected_amcl = AMCLLoss(D, queue_size=32, num_negatives=8)(embedding, key, indices=ids)
-    values = objective.attribute_head(embedding.unsqueeze(1)).values
+    values = objective.attribute_heads(embedding.unsqueeze(1)).values
     pair = torch.stack([embedding, view], 1)
     terms = objective(embedding, ids, key=key, view=view, attributes=attributes)
     torch.testing.assert_close(terms["attr"], attribute_loss(values, attributes))

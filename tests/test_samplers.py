@@ -136,7 +136,7 @@ def test_balances_the_clusters_found_by_evolving_feature_clustering() -> None:
     features, _, _ = make_blobs(LONG_TAILED_SIZES, dim=4, seed=5)
     efc = EvolvingFeatureClustering(len(features), 4, num_clusters=5, warmup_epochs=0)
     efc.update(features, torch.arange(len(features)))
-    assert efc.step(0)
+    assert efc.recluster_if_due(0)
     sampler = PseudoLabelBalancedSampler(
         lambda: efc.labels(torch.arange(len(features))), len(features), num_draws=MANY
     )

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt
 import torch
 
 from longtail_contrast import EvolvingFeatureClustering
+from longtail_contrast.plots import plot_stability
 
 
 def main() -> None:
@@ -32,9 +33,9 @@ def main() -> None:
         jitter = 0.3 * torch.randn(num, dim, generator=generator)
         features = (1 - progress) * 3 * noise + progress * centres[classes] + jitter
         efc.update(features, torch.arange(num))
-        efc.step(epoch)
+        efc.recluster_if_due(epoch)
     figure, ax = plt.subplots(figsize=(6, 3))
-    efc.plot_stability(ax=ax)
+    plot_stability(efc.cluster_epochs[1:].tolist(), efc.stability, ax=ax)
     ax.set_title("EFC stability: features organising over 120 epochs (synthetic)")
     figure.tight_layout()
     out = Path(__file__).resolve().parents[1] / "images" / "efc_stability.png"

@@ -1,6 +1,6 @@
 """The main job: SAIL on a generated nuScenes-schema database, end to end, on a CPU.
 
-``python -m examples.sail.demo`` (what ``bash scripts/demo.sh`` runs)
+``python -m examples.sail demo`` (what ``bash scripts/demo.sh`` runs)
 
 1. Generates (once; it is cached) a small database in the nuScenes schema from a simulated,
    long-tailed traffic world (`nuscenes_schema.ensure_database`), so that everything below
@@ -45,7 +45,3 @@ def main(argv: list[str] | None = None) -> None:
             ensure_database(args.dataroot, seed=0)
     run_training(args)
     print(f"\nreport: {evaluate_run(args.out)}")
-
-
-if __name__ == "__main__":
-    main()

@@ -1,8 +1,10 @@
-"""ETH/UCY leave-one-scene-out: SAIL, its Table 8 ablations, the plain predictor, constant velocity.
+"""``python -m examples.sail.eth_ucy_benchmark``: an alias of ``python -m examples.sail
+benchmark`` with the same flags, so that old command lines keep running (see
+`examples.sail.studies.eth_ucy_runs`)."""
 
-``python -m examples.sail.eth_ucy_benchmark``: see `examples.sail.studies.eth_ucy_runs`."""
+import sys
 
-from .studies.eth_ucy_runs import main
+from .__main__ import main
 
 if __name__ == "__main__":
-    main()
+    main(["benchmark", *sys.argv[1:]])

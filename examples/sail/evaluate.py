@@ -1,8 +1,9 @@
-"""Evaluate a trained SAIL run and write its long-tail report, next to constant velocity.
+"""``python -m examples.sail.evaluate``: an alias of ``python -m examples.sail evaluate`` with the
+same flags, so that old command lines keep running (see `examples.sail.report.evaluate`)."""
 
-``python -m examples.sail.evaluate``: see `examples.sail.report.evaluate`."""
+import sys
 
-from .report.evaluate import main
+from .__main__ import main
 
 if __name__ == "__main__":
-    main()
+    main(["evaluate", *sys.argv[1:]])

@@ -1,8 +1,9 @@
-"""Train the SAIL predictor with the library's long-tail components, on nuScenes or ETH/UCY.
+"""``python -m examples.sail.train``: an alias of ``python -m examples.sail train`` with the
+same flags, so that old command lines keep running (see `examples.sail.training.trainer`)."""
 
-``python -m examples.sail.train``: see `examples.sail.training.trainer`."""
+import sys
 
-from .training.trainer import main
+from .__main__ import main
 
 if __name__ == "__main__":
-    main()
+    main(["train", *sys.argv[1:]])

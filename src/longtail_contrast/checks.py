@@ -2,6 +2,14 @@
 
 Every public entry point validates its arguments here so that bad input fails
 early with a message naming the argument, the expected shape and what arrived.
+
+One exception type per kind of mistake:
+
+- ``TypeError``: the argument is of the wrong kind: not a tensor or not a number, a float or
+  a bool where an integer is needed, a floating tensor where an integer one is (or the
+  reverse), a bool tensor where numbers are.
+- ``ValueError``: the right kind with a wrong value: out of range, the wrong shape or device,
+  NaN or inf, an unknown choice, a meta tensor (no values).
 """
 
 from __future__ import annotations
@@ -35,11 +43,9 @@ def check_real(name: str, value: float | Tensor) -> float:
 def check_reals(name: str, values: Sequence[float], count: int) -> tuple[float, ...]:
     """``values`` as a tuple of ``count`` floats, raising unless it is a sequence of exactly
     that many real numbers (each as `check_real`)."""
-    if (
-        isinstance(values, str | bytes)
-        or not isinstance(values, Sequence)
-        or (len(values) != count)
-    ):
+    if isinstance(values, str | bytes) or not isinstance(values, Sequence):
+        raise TypeError(f"{name} must be a sequence of {count} numbers, got {values!r:.80}")
+    if len(values) != count:
         raise ValueError(f"{name} must be a sequence of {count} numbers, got {values!r:.80}")
     return tuple(check_real(f"{name}[{i}]", value) for i, value in enumerate(values))
 
@@ -53,10 +59,11 @@ def check_positive(name: str, value: float) -> float:
 
 
 def check_count(name: str, value: int, minimum: int = 1) -> int:
-    """Return ``value`` as an int, raising unless it is an integer (Python or NumPy, not a
-    bool) ``>= minimum``."""
-    integer = isinstance(value, numbers.Integral) and not isinstance(value, bool)
-    if not integer or int(value) < minimum:
+    """Return ``value`` as an int: a TypeError unless it is an integer (Python or NumPy, not a
+    bool), a ValueError unless it is ``>= minimum``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer >= {minimum}, got {value!r:.80}")
+    if int(value) < minimum:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
     return int(value)
 
@@ -109,14 +116,17 @@ def argument_names(names: Mapping[str, str]) -> Iterator[None]:
         raise type(error)(names[first] + space + rest) from error
 
 
-def check_features(name: str, x: Tensor, shape: str, ndim: int) -> None:
-    """Raise unless ``x`` is a floating tensor of rank ``ndim`` with finite entries.
+def check_features(
+    name: str, x: Tensor, shape: str, ndim: int, *, width: int | None = None
+) -> None:
+    """Raise unless ``x`` is a floating tensor of rank ``ndim`` (and a last dimension of
+    ``width``, if given) with finite entries.
 
-    ``shape`` is the human-readable expected shape, e.g. ``"(N, D)"``.
+    ``shape`` is the human-readable expected shape, e.g. ``"(N, D)"`` or ``"(N, 32)"``.
     """
     if not isinstance(x, Tensor):
         raise TypeError(f"{name} must be a torch.Tensor of shape {shape}, got {type(x).__name__}")
-    if x.dim() != ndim:
+    if x.dim() != ndim or (width is not None and x.shape[-1] != width):
         raise ValueError(f"{name} must be {shape}, got {tuple(x.shape)}")
     if not x.is_floating_point():
         raise TypeError(f"{name} must be a floating tensor, got {x.dtype}")
@@ -163,9 +173,7 @@ def check_result(name: str, result: Tensor) -> Tensor:
 
 def check_positions(name: str, x: Tensor, shape: str, ndim: int) -> None:
     """A finite floating tensor of rank ``ndim`` whose last dimension is 2 (x, y)."""
-    check_features(name, x, shape, ndim)
-    if x.shape[-1] != 2:
-        raise ValueError(f"{name} must be {shape} with a last dimension of 2, got {tuple(x.shape)}")
+    check_features(name, x, shape, ndim, width=2)
 
 
 def check_valid(

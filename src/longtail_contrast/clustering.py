@@ -23,7 +23,8 @@ from torch import Tensor, nn
 from . import distributed
 from ._state import refuse_mismatched
 from .checks import check_choice, check_count, check_features, check_labels
-from .kmeans import Points, assign, kmeans_faiss, lloyd, seed
+from .kmeans import Points, assign, kmeans_faiss, lloyd, seed_centroids
+from .metrics import adjusted_rand_index
 
 __all__ = ["EvolvingFeatureClustering"]
 
@@ -49,7 +50,7 @@ class EvolvingFeatureClustering(nn.Module):
         clusters once, at the end of the warm-up, and freezes the labels (the
         paper's static-clustering ablation).
     backend : {"auto", "faiss", "torch"}
-        Both start from the same greedy k-means++ seeds (`kmeans.seed`).
+        Both start from the same greedy k-means++ seeds (`kmeans.seed_centroids`).
         ``"faiss"``: `faiss.Kmeans` trained on every seen row (faiss would
         otherwise subsample to 256 points per centroid), on a float32 copy of them, in one
         process. ``"torch"``: Lloyd's algorithm in torch on the bank's device, in chunks
@@ -116,7 +117,7 @@ class EvolvingFeatureClustering(nn.Module):
     --------
     >>> efc = EvolvingFeatureClustering(1000, 32, warmup_epochs=1, recluster_every=1)
     >>> efc.update(torch.randn(1000, 32), torch.arange(1000))
-    >>> efc.step(epoch=1)
+    >>> efc.recluster_if_due(epoch=1)
     True
     >>> efc.labels(torch.tensor([0, 1, 2])).shape
     torch.Size([3])
@@ -224,9 +225,7 @@ class EvolvingFeatureClustering(nn.Module):
         in the rank-order concatenation of every rank's batch). Sharded, each rank keeps
         the rows of its block.
         """
-        check_features("features", features, f"(N, {self.dim})", 2)
-        if features.shape[1] != self.dim:
-            raise ValueError(f"features must be (N, {self.dim}), got {tuple(features.shape)}")
+        check_features("features", features, f"(N, {self.dim})", 2, width=self.dim)
         self._check_indices(indices, features.shape[0])
         features = distributed.gather_concat(features.detach())
         indices = distributed.gather_concat(indices.to(self.bank.device, torch.long))
@@ -244,7 +243,7 @@ class EvolvingFeatureClustering(nn.Module):
         self.bank[local[mine]] = rows[mine]
         self.seen[local[mine]] = True
 
-    def step(self, epoch: int) -> bool:
+    def recluster_if_due(self, epoch: int) -> bool:
         """Re-cluster if ``epoch`` is a clustering epoch; return whether it did.
 
         Fires when ``epoch >= warmup_epochs`` and
@@ -318,14 +317,10 @@ class EvolvingFeatureClustering(nn.Module):
     def labels(self, indices: Tensor) -> Tensor:
         """Pseudo-labels ``(N,)`` int64 of the samples ``indices`` ``(N,)``; ``-1`` where none
         yet (a local lookup on every rank)."""
-        if not isinstance(indices, Tensor):
-            raise TypeError(f"indices must be an integer tensor, got {type(indices).__name__}")
-        if indices.dim() != 1:
-            raise ValueError(f"indices must be (N,), got {tuple(indices.shape)}")
-        self._check_indices(indices, indices.shape[0])
+        self._check_indices(indices, None)
         return self.assignments[indices.to(self.assignments.device)].long()
 
-    def _check_indices(self, indices: Tensor, n: int) -> None:
+    def _check_indices(self, indices: Tensor, n: int | None) -> None:
         check_labels("indices", indices, n)
         if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= self.num_samples):
             raise ValueError(
@@ -345,33 +340,6 @@ class EvolvingFeatureClustering(nn.Module):
         padded[: block.shape[0]] = block
         return distributed.gather_concat(padded)[: self.num_samples]
 
-    def plot_stability(self, ax: Any = None) -> Any:
-        """Plot the ARI of each re-clustering against its epoch (the paper's Fig. 7).
-
-        Parameters
-        ----------
-        ax : matplotlib.axes.Axes, optional
-            Where to draw; a new figure when omitted.
-
-        Returns
-        -------
-        matplotlib.axes.Axes
-        """
-        try:
-            import matplotlib.pyplot as plt
-        except ImportError as error:  # pragma: no cover - depends on the environment
-            raise ImportError("plot_stability needs matplotlib: pip install matplotlib") from error
-        if ax is None:
-            _, ax = plt.subplots(figsize=(5, 3))
-        epochs = self.cluster_epochs[1:].tolist()
-        ax.plot(epochs, self.stability, marker="o")
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("ARI with the previous clustering")
-        ax.set_ylim(-0.05, 1.05)
-        ax.set_title("EFC pseudo-label stability")
-        ax.grid(alpha=0.3)
-        return ax
-
     def _kmeans(self, points: Points) -> tuple[Tensor, Tensor]:
         """Centroids ``(k, D)`` (the same on every rank) and this rank's labels."""
         num = min(self.num_clusters, points.total)
@@ -383,7 +351,7 @@ class EvolvingFeatureClustering(nn.Module):
         best: tuple[Tensor, Tensor] | None = None
         best_inertia = math.inf
         for _ in range(self.n_init):
-            initial = seed(points, num, generator)
+            initial = seed_centroids(points, num, generator)
             if backend == "faiss":
                 centroids, labels = kmeans_faiss(points.gather(), initial, self.niter)
             else:
@@ -460,27 +428,3 @@ class EvolvingFeatureClustering(nn.Module):
             f"warmup_epochs={self.warmup_epochs}, recluster_every={self.recluster_every}, "
             f"backend={self.backend!r}, niter={self.niter}, n_init={self.n_init}{shards}"
         )
-
-
-def adjusted_rand_index(first: Tensor, second: Tensor) -> float:
-    """The adjusted Rand index of two labelings of the same samples (1.0 when there are none),
-    from their contingency table in exact integer arithmetic (as scikit-learn computes it)."""
-    if first.numel() == 0:
-        return 1.0
-    a, b = first.long(), second.long()
-    a_ids, a = torch.unique(a, return_inverse=True)
-    b_ids, b = torch.unique(b, return_inverse=True)
-    counts = torch.bincount(a * len(b_ids) + b, minlength=len(a_ids) * len(b_ids))
-    table: list[list[int]] = counts.view(len(a_ids), len(b_ids)).tolist()
-    n = int(first.numel())
-    squares = sum(cell * cell for row in table for cell in row)
-    row_sums = [sum(row) for row in table]
-    column_sums = [sum(column) for column in zip(*table, strict=True)]
-    # pair counts: same cluster in both (tp), in one only (fp, fn), in neither (tn)
-    tp = squares - n
-    fp = sum(cell * column_sums[j] for row in table for j, cell in enumerate(row)) - squares
-    fn = sum(cell * row_sums[i] for i, row in enumerate(table) for cell in row) - squares
-    tn = n * n - fp - fn - squares
-    if fn == 0 and fp == 0:
-        return 1.0
-    return 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor, nn
 
+from ._layers import mlp
 from .checks import (
     REDUCTIONS,
     all_finite,
@@ -161,9 +162,9 @@ class AttributeHeads(nn.Module):
             }
         )
         self.value_heads = nn.ModuleDict(
-            {name: _mlp(self.dim, self.hidden, 1) for name in _ATTRIBUTES}
+            {name: mlp(self.dim, self.hidden, 1) for name in _ATTRIBUTES}
         )
-        self.gate = _mlp(self.dim, self.hidden, len(_ATTRIBUTES))  # phi_g
+        self.gate = mlp(self.dim, self.hidden, len(_ATTRIBUTES))  # phi_g
 
     def forward(self, context: Tensor, *, valid: Tensor | None = None) -> AttributeOutput:
         r"""Attribute features, values, gates and the fused context of each agent.
@@ -321,9 +322,7 @@ def attribute_loss(
     >>> valid[:, 1] = has_neighbours  # y_r is undefined without neighbours
     >>> attribute_loss(values, targets, valid).backward()
     """
-    check_features("values", values, "(N, 3)", 2)
-    if values.shape[1] != len(_ATTRIBUTES):
-        raise ValueError(f"values must be (N, 3), got {tuple(values.shape)}")
+    check_features("values", values, "(N, 3)", 2, width=len(_ATTRIBUTES))
     check_features("targets", targets, "(N, 3)", 2)
     if targets.shape != values.shape:
         raise ValueError(
@@ -354,10 +353,6 @@ def attribute_loss(
             "AttributeNormalizer) or pass float64"
         )
     return loss
-
-
-def _mlp(dim: int, hidden: int, out: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(dim, hidden), nn.ReLU(), nn.Linear(hidden, out))
 
 
 def _scene_feature(context: Tensor, valid: Tensor | None) -> Tensor:

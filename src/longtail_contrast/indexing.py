@@ -117,10 +117,9 @@ class AgentIndexMap(LoadsWhole):
     def __init__(self, agent_counts: Tensor | Sequence[int]) -> None:
         super().__init__()
         counts = torch.as_tensor(agent_counts)
-        if counts.dim() != 1 or counts.numel() == 0 or counts.is_floating_point():
-            raise ValueError(
-                f"agent_counts must be a non-empty (S,) sequence of integers, got {counts!r}"
-            )
+        if counts.numel() == 0:  # an empty list is a float tensor: say what is wrong with it
+            raise ValueError("agent_counts must count the agents of at least one scene, got none")
+        check_labels("agent_counts", counts, None)
         if bool((counts < 0).any()):
             raise ValueError("agent_counts must be >= 0")
         offsets = torch.zeros(counts.numel() + 1, dtype=torch.long)

@@ -19,8 +19,17 @@ import torch
 from torch import Tensor
 
 from . import distributed
+from ._scaling import power_of_two_scale
 
-__all__ = ["Points", "assign", "kmeans_faiss", "kmeans_plus_plus", "kmeans_torch", "lloyd", "seed"]
+__all__ = [
+    "Points",
+    "assign",
+    "kmeans_faiss",
+    "kmeans_plus_plus",
+    "kmeans_torch",
+    "lloyd",
+    "seed_centroids",
+]
 
 _CHUNK_ROWS = 8192  # 4 MiB of float32 at D = 128: a chunk stays in cache between its two matmuls
 
@@ -51,7 +60,7 @@ class Points:
         Global position of this rank's first point.
     scale : float
         The power of two the points are multiplied by as they are read: 1 unless the largest
-        ``|x|`` lies outside ``[2^-32, 2^32]``, where it brings that into ``[0.5, 1)`` so that
+        ``|x|`` lies outside ``[2^-32, 2^33)``, where it brings that into ``[0.5, 1)`` so that
         float32 squared distances neither overflow nor underflow. k-means is scale-equivariant
         and a power of two scales exactly: labels are unchanged, centroids come out in the
         scaled units (divide by `scale`).
@@ -161,11 +170,8 @@ class Points:
 
 
 def _scale_for(peak: float) -> float:
-    """1, or the power of two that maps ``peak`` into ``[0.5, 1)`` when it lies outside
-    ``[2^-32, 2^32]`` (0 and non-finite peaks keep 1)."""
-    if peak == 0 or not math.isfinite(peak) or 2.0**-32 <= peak <= 2.0**32:
-        return 1.0
-    return 2.0 ** -math.frexp(peak)[1]
+    """The power of two that the points are multiplied by as read (`power_of_two_scale`)."""
+    return float(power_of_two_scale(torch.tensor(peak, dtype=torch.float64)))
 
 
 def assign(
@@ -225,8 +231,8 @@ def assign(
         left = previous[where]
         moved = (nearest != left).nonzero().squeeze(1)
         if moved.numel():
-            rows = chunk[moved].double()
-            sums.index_add_(0, nearest[moved], rows).index_add_(0, left[moved], rows, alpha=-1)
+            moving = chunk[moved].double()
+            sums.index_add_(0, nearest[moved], moving).index_add_(0, left[moved], moving, alpha=-1)
             counts += torch.bincount(nearest[moved], minlength=k)
             counts -= torch.bincount(left[moved], minlength=k)
     if accumulate:
@@ -273,7 +279,7 @@ def lloyd(points: Points, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:
 
 
 @torch.no_grad()
-def seed(points: Points, num_clusters: int, generator: torch.Generator) -> Tensor:
+def seed_centroids(points: Points, num_clusters: int, generator: torch.Generator) -> Tensor:
     """Greedy k-means++ seeding of ``(num_clusters, D)`` float32 centroids.
 
     The first centroid is a uniformly drawn point. Each next one is the best of
@@ -330,9 +336,9 @@ def _inverse_cdf(points: Points, cumulative: Tensor, ends: Tensor, targets: Tens
 
 def kmeans_plus_plus(features: Tensor, num_clusters: int, generator: torch.Generator) -> Tensor:
     """Greedy k-means++ seeding of ``(num_clusters, D)`` float32 centroids from ``features``
-    ``(n, D)`` (one process; see `seed`)."""
+    ``(n, D)`` (one process; see `seed_centroids`)."""
     points = Points(features)
-    return seed(points, num_clusters, generator) / points.scale
+    return seed_centroids(points, num_clusters, generator) / points.scale
 
 
 def kmeans_torch(features: Tensor, initial: Tensor, niter: int) -> tuple[Tensor, Tensor]:

@@ -13,7 +13,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor
 
-from .attributes._kinematics import last_valid_index
+from .attributes._kinematics import last_valid_step
 from .attributes.categories import StateCategory
 from .attributes.tails import tail_subsets
 from .checks import (
@@ -29,12 +29,14 @@ from .checks import (
 )
 
 __all__ = [
+    "adjusted_rand_index",
     "category_table",
     "format_table",
     "long_tail_table",
     "min_ade",
     "min_fde",
     "miss_rate",
+    "subset_means",
     "worst_case_table",
 ]
 
@@ -163,7 +165,7 @@ def _at_last_valid(distances: Tensor, valid: Tensor) -> Tensor:
     """``(N, k)`` distances of each mode at the sample's last valid step (0 for ``T = 0``)."""
     if distances.shape[2] == 0:
         return distances.new_zeros(distances.shape[:2])
-    last = last_valid_index(valid).view(-1, 1, 1).expand(-1, distances.shape[1], 1)
+    last = last_valid_step(valid).clamp(min=0).view(-1, 1, 1).expand(-1, distances.shape[1], 1)
     return distances.gather(2, last).squeeze(2)
 
 
@@ -193,7 +195,7 @@ def long_tail_table(
         ``"count"``, the subset's size (an empty subset has only the count).
     """
     subsets = tail_subsets(rank_by, percents, valid)
-    return {name: _means(metrics, mask) for name, mask in subsets.items()}
+    return {name: subset_means(metrics, mask) for name, mask in subsets.items()}
 
 
 def category_table(
@@ -228,7 +230,7 @@ def category_table(
     for category in StateCategory:
         mask = valid & (categories == int(category))
         if bool(mask.any()):
-            table[category.name.replace("_", " ").title()] = _means(metrics, mask)
+            table[category.name.replace("_", " ").title()] = subset_means(metrics, mask)
     return table
 
 
@@ -303,8 +305,17 @@ def format_table(
     return "\n".join(lines)
 
 
-def _means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
-    """Means over ``mask`` and its ``"count"``; an empty subset has only the count."""
+def subset_means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
+    """The mean of each per-sample metric over a subset, and the subset's ``"count"`` (an
+    empty subset has only the count): one row of `long_tail_table` or `category_table`.
+
+    Parameters
+    ----------
+    metrics : Mapping[str, Tensor]
+        Name → ``(N,)`` per-sample values.
+    mask : Tensor
+        ``(N,)`` bool, the subset.
+    """
     count = int(mask.sum())
     row: dict[str, float] = {}
     for name, values in metrics.items():
@@ -315,3 +326,27 @@ def _means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
             row[name] = float(values[mask].double().mean())
     row["count"] = float(count)
     return row
+
+
+def adjusted_rand_index(first: Tensor, second: Tensor) -> float:
+    """The adjusted Rand index of two labelings of the same samples (1.0 when there are none),
+    from their contingency table in exact integer arithmetic (as scikit-learn computes it)."""
+    if first.numel() == 0:
+        return 1.0
+    a, b = first.long(), second.long()
+    a_ids, a = torch.unique(a, return_inverse=True)
+    b_ids, b = torch.unique(b, return_inverse=True)
+    counts = torch.bincount(a * len(b_ids) + b, minlength=len(a_ids) * len(b_ids))
+    table: list[list[int]] = counts.view(len(a_ids), len(b_ids)).tolist()
+    n = int(first.numel())
+    squares = sum(cell * cell for row in table for cell in row)
+    row_sums = [sum(row) for row in table]
+    column_sums = [sum(column) for column in zip(*table, strict=True)]
+    # pair counts: same cluster in both (tp), in one only (fp, fn), in neither (tn)
+    tp = squares - n
+    fp = sum(cell * column_sums[j] for row in table for j, cell in enumerate(row)) - squares
+    fn = sum(cell * row_sums[i] for i, row in enumerate(table) for cell in row) - squares
+    tn = n * n - fp - fn - squares
+    if fn == 0 and fp == 0:
+        return 1.0
+    return 2.0 * (tp * tn - fn * fp) / ((tp + fn) * (fn + tn) + (tp + fp) * (fp + tn))

@@ -93,7 +93,7 @@ class LongTailObjective(nn.Module):
     queue_size, num_negatives
         AMCL's queue (4096) and mined negatives (256).
     attribute_heads : bool or AttributeHeads
-        ``True``: own a new `AttributeHeads` for $L_{attr}$ (``attribute_head`` holds it);
+        ``True``: own a new `AttributeHeads` for $L_{attr}$ (``attribute_heads`` holds it);
         an `AttributeHeads` instance: use it (shared with the predictor that owns it);
         ``False``: none.
     efc_backend : str
@@ -206,9 +206,9 @@ class LongTailObjective(nn.Module):
                 sharded=efc_sharded,
             )
         if isinstance(attribute_heads, AttributeHeads):
-            self.attribute_head: AttributeHeads | None = attribute_heads
+            self.attribute_heads: AttributeHeads | None = attribute_heads
         else:
-            self.attribute_head = AttributeHeads(self.dim) if attribute_heads else None
+            self.attribute_heads = AttributeHeads(self.dim) if attribute_heads else None
         self.last_terms: dict[str, Tensor] = {}  # detached, for logging (not state)
 
     def key(self, *args: Any, **kwargs: Any) -> Any:
@@ -232,9 +232,9 @@ class LongTailObjective(nn.Module):
             ``fused`` ``(N, K, D)`` is $F_{fused}$, for the predictor's decoder; ``values``
             ``(N, 3)`` go to `forward` as ``attribute_values``.
         """
-        if self.attribute_head is None:
+        if self.attribute_heads is None:
             raise ValueError("fuse needs attribute heads; the objective has none")
-        return self.attribute_head(context, valid=valid)
+        return self.attribute_heads(context, valid=valid)
 
     def forward(
         self,
@@ -282,8 +282,8 @@ class LongTailObjective(nn.Module):
         if attributes is not None:
             values = attribute_values
             if values is None:
-                assert self.attribute_head is not None  # checked in _check
-                values = self.attribute_head(embedding.unsqueeze(1)).values
+                assert self.attribute_heads is not None  # checked in _check
+                values = self.attribute_heads(embedding.unsqueeze(1)).values
             terms["attr"] = lambda_attr * attribute_loss(
                 values, attributes, mask, reduction=self.reduction
             )
@@ -328,10 +328,8 @@ class LongTailObjective(nn.Module):
     ) -> Tensor:
         """Every input of `forward` checked before any state changes; returns the valid
         mask."""
-        check_features("embedding", embedding, "(N, D)", 2)
+        check_features("embedding", embedding, f"(N, {self.dim})", 2, width=self.dim)
         n = embedding.shape[0]
-        if embedding.shape[1] != self.dim:
-            raise ValueError(f"embedding must be (N, {self.dim}), got {tuple(embedding.shape)}")
         check_labels("indices", indices, n)
         mask = check_valid("valid", valid, (n,), embedding.device)
         if bool(mask.any()) and (
@@ -353,7 +351,7 @@ class LongTailObjective(nn.Module):
                     f"{name} must match embedding {tuple(embedding.shape)} on "
                     f"{embedding.device}, got {tuple(value.shape)} on {value.device}"
                 )
-        if attributes is not None and self.attribute_head is None:
+        if attributes is not None and self.attribute_heads is None:
             raise ValueError("attributes given, but the objective has no attribute heads")
         if view is not None and self.fdcl_view == "key":
             raise ValueError("fdcl_view='key' takes FDCL's second view from key: pass no view")
@@ -382,4 +380,4 @@ class LongTailObjective(nn.Module):
     def on_epoch_end(self, epoch: int) -> bool:
         """After epoch ``epoch`` (1-based count of finished epochs): EFC's schedule; returns
         whether it re-clustered."""
-        return self.efc.step(epoch)
+        return self.efc.recluster_if_due(epoch)

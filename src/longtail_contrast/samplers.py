@@ -10,7 +10,7 @@ from torch import Tensor
 from torch.utils.data import Sampler
 
 from . import distributed
-from .checks import check_count, check_not_meta
+from .checks import check_count, check_labels
 
 __all__ = ["PseudoLabelBalancedSampler"]
 
@@ -94,17 +94,7 @@ class PseudoLabelBalancedSampler(Sampler[int]):
     def weights(self) -> Tensor:
         """``(num_samples,)`` float64 draw weights from the current labels (not normalised)."""
         labels = self.labels_fn()
-        if (
-            not isinstance(labels, Tensor)
-            or labels.is_floating_point()
-            or labels.dtype == torch.bool
-        ):
-            raise TypeError(f"labels_fn must return an integer tensor, got {labels!r:.80}")
-        check_not_meta("labels_fn's labels", labels)
-        if labels.shape != (self.num_samples,):
-            raise ValueError(
-                f"labels_fn must return ({self.num_samples},), got {tuple(labels.shape)}"
-            )
+        check_labels("labels_fn's labels", labels, self.num_samples)
         labels = labels.cpu()
         if labels.numel() and int(labels.min()) < -1:
             raise ValueError(

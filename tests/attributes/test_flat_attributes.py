@@ -67,11 +67,12 @@ def test_empty_and_bad_input() -> None:
     for kwargs, message in (
         ({"history_steps": 12}, "history_steps must lie in"),
         ({"history_steps": 0}, "history_steps must be an integer >= 1"),
-        ({"history_steps": 2.5}, "history_steps must be an integer >= 1"),
         ({"history_steps": 5, "baseline_fde": torch.zeros(3)}, "baseline_fde must be"),
     ):
         with pytest.raises(ValueError, match=message):
             flat_attributes(positions, valid, batch, dt=0.5, **kwargs)
+    with pytest.raises(TypeError, match="history_steps must be an integer >= 1"):
+        flat_attributes(positions, valid, batch, history_steps=2.5, dt=0.5)
     with pytest.raises(ValueError, match="batch must hold scene indices"):
         flat_attributes(positions, valid, batch - 1, history_steps=5, dt=0.5)
     with pytest.raises(ValueError, match="valid"):

@@ -89,7 +89,7 @@ def test_every_term_trains_the_real_local_encoder(model: torch.nn.Module, batche
     # are the ones L_attr supervised
     data = batches[0].clone()
     task = HIVT.HiVT.training_step(model, data, 0)
-    heads = list(model.objective.attribute_head.parameters())
+    heads = list(model.objective.attribute_heads.parameters())
     grads = torch.autograd.grad(task, heads, allow_unused=True)
     assert sum(g is not None and bool(g.abs().sum() > 0) for g in grads) > len(heads) // 2
     assert model.fusion.output.values.shape == (data.num_nodes, 3)
@@ -180,7 +180,7 @@ def test_sail_starts_from_a_checkpoint_of_the_unmodified_hivt(pretrained: Path) 
         model.load_state_dict(saved)
     sail_before = {name: module.state_dict() for name, module in
                    (("augmenter", model.augmenter), ("normalizer", model.normalizer))}  # fmt: skip
-    heads_before = model.objective.attribute_head.state_dict()
+    heads_before = model.objective.attribute_heads.state_dict()
     fresh = run("hivt-pretrained", {"model": model, "CHECKPOINT": pretrained})["fresh"]
     state = model.state_dict()
     for name, value in saved.items():  # every tensor of the checkpoint landed
@@ -195,7 +195,7 @@ def test_sail_starts_from_a_checkpoint_of_the_unmodified_hivt(pretrained: Path) 
     for name, value in model.objective.key_encoder.target.state_dict().items():
         torch.testing.assert_close(value, online[name], rtol=0, atol=0, msg=name)
     for name, value in heads_before.items():
-        torch.testing.assert_close(model.objective.attribute_head.state_dict()[name], value)
+        torch.testing.assert_close(model.objective.attribute_heads.state_dict()[name], value)
     for module, before in sail_before.items():
         for name, value in before.items():
             torch.testing.assert_close(getattr(model, module).state_dict()[name], value)

@@ -18,12 +18,11 @@ from torch import Tensor
 
 from longtail_contrast.attributes import (
     collision_risk,
+    constant_velocity,
     prediction_error,
     state_category,
     state_complexity,
 )
-
-from ..model.baselines import constant_velocity
 
 __all__ = [
     "AgentSamples",

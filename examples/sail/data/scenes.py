@@ -28,11 +28,12 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from longtail_contrast.attributes import last_valid_step
 from longtail_contrast.checks import check_count
 
 from .samples import AgentSamples, LaneGraph
 
-__all__ = ["LaneBatch", "SceneBatch", "Scenes", "last_valid_step", "point_at"]
+__all__ = ["LaneBatch", "SceneBatch", "Scenes", "point_at"]
 
 _MOVING = 1e-6  # metres: a shorter last step gives no heading
 
@@ -111,12 +112,6 @@ def _pose(position: Tensor, direction: Tensor) -> Tensor:
         length > 0, unit, torch.tensor([1.0, 0.0], dtype=unit.dtype, device=unit.device)
     )
     return torch.cat([position, unit], dim=-1)
-
-
-def last_valid_step(valid: Tensor) -> Tensor:
-    """``(..., T)`` bool → ``(...,)`` int64 index of the last True (-1 when none)."""
-    steps = torch.arange(valid.shape[-1], device=valid.device)
-    return torch.where(valid, steps, -1).amax(dim=-1)
 
 
 def point_at(points: Tensor, index: Tensor) -> Tensor:

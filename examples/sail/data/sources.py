@@ -5,10 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..model.predictor import SAILConfig
 from .samples import AgentSamples
 
-__all__ = ["SOURCES", "add_source_arguments", "load_samples", "model_config"]
+__all__ = ["SOURCES", "add_source_arguments", "load_samples"]
 
 SOURCES = ("nuscenes", "eth_ucy")
 
@@ -54,14 +53,3 @@ def load_samples(args: argparse.Namespace, split: str) -> AgentSamples:
     )
     source = NuScenesSource(args.dataroot, args.version, name, max_neighbours=args.max_neighbours)
     return source.samples()
-
-
-def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
-    """The paper's model for the source: K = 25 on nuScenes, 20 on ETH/UCY."""
-    modes = args.modes or (25 if args.source == "nuscenes" else 20)
-    return SAILConfig(
-        num_modes=modes,
-        history_steps=samples.history.shape[1],
-        future_steps=samples.future.shape[1],
-        dim=args.dim,
-    )

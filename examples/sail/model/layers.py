@@ -9,7 +9,9 @@ import torch
 from torch import Tensor, nn
 from torch.nn import functional as F
 
-from ..data.scenes import last_valid_step, point_at
+from longtail_contrast.attributes import last_valid_step
+
+from ..data.scenes import point_at
 
 __all__ = [
     "AgentEncoder",

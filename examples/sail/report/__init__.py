@@ -19,7 +19,7 @@ paper's tables, models side by side, and `write_report` writes them as Markdown
   protocol); ``worst_cases.png`` draws the scenes where the first run's minFDE is largest.
 * **EFC stability** (Fig. 7): ``efc_stability.png``, the ARI between consecutive clusterings.
 
-``python -m examples.sail.report RUN_OR_FILE [RUN_OR_FILE ...] --out DIR [--title T]``
+``python -m examples.sail report RUN_OR_FILE [RUN_OR_FILE ...] --out DIR [--title T]``
 compares runs, e.g. full SAIL against an ablation or against constant velocity.
 """
 

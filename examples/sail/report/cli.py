@@ -1,4 +1,4 @@
-"""``python -m examples.sail.report RUN_OR_FILE [RUN_OR_FILE ...] --out DIR [--title T]``."""
+"""``python -m examples.sail report RUN_OR_FILE [RUN_OR_FILE ...] --out DIR [--title T]``."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from .write import write_report
 def main(argv: list[str] | None = None) -> None:
     """Compare saved runs: ``RUN_OR_FILE [RUN_OR_FILE ...] --out DIR [--title T]``."""
     parser = argparse.ArgumentParser(
-        prog="python -m examples.sail.report",
         description="Write the long-tail evaluation report of one or more runs side by side.",
     )
     parser.add_argument(

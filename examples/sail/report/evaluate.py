@@ -1,12 +1,12 @@
 """Evaluate a trained SAIL run and write its long-tail report, next to constant velocity.
 
-``python -m examples.sail.evaluate --run runs/nuscenes``
+``python -m examples.sail evaluate --run runs/nuscenes``
 
 Reads the run's ``run.json`` (the data flags it was trained with) and ``checkpoint.pt``,
 predicts the evaluation split with the inference path only (`SAILPredictor.predict`: no
 augmenter, momentum encoder, AMCL, FDCL or attribute supervision), saves the predictions as
 ``predictions.pt`` and writes ``report/`` (see `report.write_report`) with the run and the
-constant-velocity baseline side by side. ``python -m examples.sail.report A B --out DIR``
+constant-velocity baseline side by side. ``python -m examples.sail report A B --out DIR``
 compares saved runs (e.g. the full model and an ablation).
 """
 
@@ -18,34 +18,17 @@ from pathlib import Path
 
 import torch
 from torch import Tensor
-from tqdm import tqdm
 
-from longtail_contrast.metrics import min_ade, min_fde
-
+from ..data.prepared import Prepared, prepare
 from ..data.sources import load_samples
 from ..model.baselines import constant_velocity, load_fde
+from ..model.errors import predict
 from ..model.predictor import SAILPredictor
 from ..training.checkpoints import CHECKPOINT, load_checkpoint
-from ..training.trainer import PARTS, Prepared, TrainConfig, prepare
+from ..training.trainer import PARTS, TrainConfig
 from . import RunPredictions, write_report
 
-__all__ = ["baseline_run", "evaluate_run", "model_run", "predict", "sample_errors"]
-
-
-@torch.no_grad()
-def predict(model: SAILPredictor, data: Prepared, batch_size: int = 256) -> tuple[Tensor, Tensor]:
-    """``(positions (N, K, T_f, 2), probs (N, K))`` of the model on every sample, in the
-    samples' order (the batches keep each scene's targets together)."""
-    model.eval()
-    order = data.scenes.order()
-    positions, probs = [], []
-    for indices in tqdm(order.split(batch_size), desc="predict", leave=False):
-        loc, prob = model.predict(data.scenes.batch(indices))
-        positions.append(loc)
-        probs.append(prob)
-    back = torch.empty_like(order)
-    back[order] = torch.arange(len(order))
-    return torch.cat(positions)[back], torch.cat(probs)[back]
+__all__ = ["baseline_run", "evaluate_run", "model_run"]
 
 
 def _run(
@@ -76,27 +59,11 @@ def _run(
     )
 
 
-def sample_errors(model: SAILPredictor, data: Prepared) -> dict[str, Tensor]:
-    """``(N,)`` per-sample errors: ``ade``/``fde`` over all modes (best of K) and
-    ``ade1``/``fde1`` of the most probable mode."""
-    positions, probs = predict(model, data)
-    future, valid = data.samples.future, data.samples.future_valid
-    return {
-        "ade": min_ade(positions, future, valid),
-        "fde": min_fde(positions, future, valid),
-        "ade1": min_ade(positions, future, valid, probs, k=1),
-        "fde1": min_fde(positions, future, valid, probs, k=1),
-    }
-
-
 def model_run(name: str, model: SAILPredictor, data: Prepared, state: dict) -> RunPredictions:
-    """The model's predictions with its EFC stability record (from the checkpoint ``state``)."""
+    """The model's predictions with its EFC stability record (from the checkpoint ``state``,
+    `Trainer.efc_stability`)."""
     positions, probs = predict(model, data)
-    objective = state.get("objective", {})
-    epochs = objective.get("efc.cluster_epochs", torch.zeros(0)).tolist()
-    aris = objective.get("efc.stability_history", torch.zeros(0)).tolist()
-    # the first clustering has no predecessor to compare with: ARIs start at the second
-    stability = tuple(zip((int(e) for e in epochs[1:]), aris, strict=True))
+    stability = tuple((int(epoch), float(ari)) for epoch, ari in state["efc_stability"])
     return _run(name, positions, probs, data, stability)
 
 
@@ -152,7 +119,3 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     path = evaluate_run(args.run, args.eval_split, args.baseline_fde)
     print(f"report: {path}")
-
-
-if __name__ == "__main__":
-    main()

@@ -11,6 +11,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from longtail_contrast.plots import plot_stability as draw_stability
+
 from .predictions import CURVE_PERCENTS, DRAWN_MODES, ERRORS, WORST_SCENES, RunPredictions
 from .tables import run_errors
 
@@ -64,12 +66,7 @@ def plot_stability(path: Path, runs: Sequence[RunPredictions]) -> Path | None:
     ax = figure.add_subplot()
     for run in recorded:
         epochs, aris = zip(*run.stability, strict=True)
-        ax.plot(epochs, aris, marker="o", label=run.name)
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("ARI with the previous clustering")
-    ax.set_ylim(-0.05, 1.05)
-    ax.set_title("EFC pseudo-label stability")
-    ax.grid(alpha=0.3)
+        draw_stability(epochs, aris, ax=ax, label=run.name)
     ax.legend()
     return _save(figure, path)
 

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -15,6 +15,7 @@ from longtail_contrast.metrics import (
     min_ade,
     min_fde,
     miss_rate,
+    subset_means,
     worst_case_table,
 )
 
@@ -128,7 +129,7 @@ def compute_tables(
             found = category_table(errors, first.categories, valid)
             by_category[label][run.name] = {
                 name: found.get(name, {"count": 0.0}) for name in present
-            } | {"All": _means(errors, valid)}
+            } | {"All": subset_means(errors, valid)}
 
     worst_k = {run.name: min(WORST_CASE_K, run.num_modes) for run in runs}
     worst = worst_case_table(
@@ -254,7 +255,7 @@ def _overall(run: RunPredictions, evaluated: Tensor) -> dict[str, float]:
             metrics[f"MR_{k}_{criterion}"] = miss_rate(
                 run.positions, run.future, run.future_valid, run.probs, k, MISS_THRESHOLD, criterion
             )
-    return _means(metrics, evaluated)
+    return subset_means(metrics, evaluated)
 
 
 def _mode_ranking(run: RunPredictions, evaluated: Tensor) -> dict[str, float]:
@@ -268,11 +269,4 @@ def _mode_ranking(run: RunPredictions, evaluated: Tensor) -> dict[str, float]:
         "cross_entropy": -chosen.clamp(min=torch.finfo(torch.float64).tiny).log(),
         "best_first": (run.probs.argmax(dim=1) == best).double(),
     }
-    return _means(metrics, evaluated)
-
-
-def _means(metrics: Mapping[str, Tensor], mask: Tensor) -> dict[str, float]:
-    """Means over ``mask`` and its ``"count"``; an empty mask gives only the count."""
-    count = int(mask.sum())
-    row = {name: float(values[mask].double().mean()) for name, values in metrics.items()}
-    return (row if count else {}) | {"count": float(count)}
+    return subset_means(metrics, evaluated)

@@ -1,6 +1,6 @@
 """Two sets of cached ETH/UCY runs at the same budget, side by side: is the newer as accurate?
 
-``python -m examples.sail.studies.equal_budget BEFORE AFTER`` (two ``--out`` folders of
+``python -m examples.sail equal-budget BEFORE AFTER`` (two ``--out`` folders of
 `eth_ucy_benchmark`, e.g. ``results/eth_ucy_modes results/eth_ucy_once_per_window``);
 ``--choices results/eth_ucy_choices --write docs/results/predictor_accuracy.md`` writes the
 Performance page's snippet, with the settings compared on validation (`choices_markdown`)
@@ -145,7 +145,3 @@ def main(argv: list[str] | None = None) -> None:
         print(text, end="")
     else:
         args.write.write_text(text)
-
-
-if __name__ == "__main__":
-    main()

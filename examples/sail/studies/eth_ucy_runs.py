@@ -1,6 +1,6 @@
 """ETH/UCY leave-one-scene-out: SAIL, its Table 8 ablations, the plain predictor, constant velocity.
 
-``python -m examples.sail.eth_ucy_benchmark --root PATH/TO/eth_ucy --out runs/eth_ucy``
+``python -m examples.sail benchmark --root PATH/TO/eth_ucy --out runs/eth_ucy``
 
 For each of the five scenes, every variant trains on the scene's ``train`` split, keeps the
 epoch with the lowest best-of-20 minFDE on (a fixed subset of) ``val`` and is evaluated on
@@ -47,10 +47,11 @@ from torch import Tensor
 from longtail_contrast.metrics import min_ade, min_fde
 
 from ..data.eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource, read_tracks
+from ..data.prepared import Prepared, prepare
 from ..model.baselines import constant_velocity
+from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
-from ..report.evaluate import sample_errors
-from ..training.trainer import Prepared, TrainConfig, Trainer, prepare
+from ..training.trainer import TrainConfig, Trainer
 from .eth_ucy_report import (
     collect,
     plot_tails,
@@ -299,7 +300,3 @@ def main(argv: list[str] | None = None) -> None:
         (args.report / "eth_ucy_tables.md").write_text(tables)
         plot_tails(rows, args.scenes, args.report / "eth_ucy_tails.png")
         print(f"wrote eth_ucy.csv, eth_ucy_tables.md and eth_ucy_tails.png to {args.report}")
-
-
-if __name__ == "__main__":
-    main()

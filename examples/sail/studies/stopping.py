@@ -7,8 +7,9 @@ import copy
 import math
 import time
 
-from ..report.evaluate import sample_errors
-from ..training.trainer import Prepared, Trainer
+from ..data.prepared import Prepared
+from ..model.errors import sample_errors
+from ..training.trainer import Trainer
 
 __all__ = ["train_keeping_best"]
 

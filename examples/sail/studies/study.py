@@ -1,6 +1,6 @@
 """The study's results: ``study.csv``, its Markdown tables and plot, from the cached runs.
 
-``python -m examples.sail.study --eth-ucy results/eth_ucy_modes --out docs/results``
+``python -m examples.sail study --eth-ucy results/eth_ucy_modes --out docs/results``
 
 One row per (dataset, variant, ranking, subset), with the columns of `COLUMNS`: the number of
 seeds and of windows, minADE and minFDE (best of K, metres, mean over seeds of the subset's
@@ -428,7 +428,3 @@ def main(argv: list[str] | None = None) -> None:
         text += f"### {title}\n\n" + selection_markdown(changes, chosen) + "\n"
         print(f"{title}: " + (f"chose {chosen}" if chosen else "no option to choose yet"))
     (args.out / "study_selection.md").write_text(text)
-
-
-if __name__ == "__main__":
-    main()

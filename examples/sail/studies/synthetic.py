@@ -1,6 +1,6 @@
 """The controlled study: SAIL on the generated traffic world, whose rare behaviours are known.
 
-``python -m examples.sail.synthetic_study --dataroot data/nuscenes-study --out results/synthetic``
+``python -m examples.sail synthetic-study --dataroot data/nuscenes-study --out results/synthetic``
 
 The world of the demo (`traffic_world`, written in the nuScenes schema and read through
 nuscenes-devkit) with longer scenes, so that the test split (``mini_val``) is large enough for
@@ -31,11 +31,12 @@ import torch
 from longtail_contrast.metrics import min_ade, min_fde
 
 from ..data.nuscenes_schema import ensure_database, prediction_tokens
+from ..data.prepared import Prepared, prepare
 from ..data.traffic_world import BEHAVIOURS, WorldOptions, sample_behaviour, simulate_world
 from ..model.baselines import constant_velocity
+from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
-from ..report.evaluate import sample_errors
-from ..training.trainer import Prepared, TrainConfig, Trainer, prepare
+from ..training.trainer import TrainConfig, Trainer
 from .run_cache import is_cached, save_result
 from .stopping import train_keeping_best
 from .variants import TRAINED, with_variant
@@ -233,7 +234,3 @@ def main(argv: list[str] | None = None) -> None:
         else SyntheticBudget(scene_seconds=args.scene_seconds, epochs=args.epochs)
     )
     run(args.dataroot, args.out, args.variants, args.seeds, budget)
-
-
-if __name__ == "__main__":
-    main()

@@ -1,7 +1,7 @@
 """Train the SAIL predictor with the library's long-tail components, on nuScenes or ETH/UCY.
 
-``python -m examples.sail.train --source nuscenes --dataroot PATH --out runs/nuscenes``
-``python -m examples.sail.train --source eth_ucy --root PATH/TO/eth_ucy --scene eth --out runs/eth``
+``python -m examples.sail train --source nuscenes --dataroot PATH --out runs/nuscenes``
+``python -m examples.sail train --source eth_ucy --root PATH/TO/eth_ucy --scene eth --out runs/eth``
 
 Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0.1). The long-tail
 terms and all their state (the momentum copy, AMCL's queue, EFC, FDCL, the attribute heads and
@@ -28,7 +28,7 @@ uniform, i.e. one random strategy per sample), ``--no-adp`` (B: no L_attr), ``--
 (E). After the last epoch the mode scorer is fitted again on the final predictor's modes
 (``mode_refit_epochs`` passes of L_cls alone; its inputs are detached, so nothing else
 changes). A checkpoint with everything needed to resume is written atomically after each epoch;
-``--resume`` continues from it. ``python -m examples.sail.evaluate --run OUT`` writes the report.
+``--resume`` continues from it. ``python -m examples.sail evaluate --run OUT`` writes the report.
 """
 
 from __future__ import annotations
@@ -50,9 +50,10 @@ from tqdm import tqdm
 from longtail_contrast import AttributeGuidedAugmenter, LongTailObjective
 from longtail_contrast.attributes import AttributeNormalizer
 
-from ..data.samples import AgentSamples, LongTailAttributes, long_tail_attributes
-from ..data.scenes import SceneBatch, Scenes
-from ..data.sources import add_source_arguments, load_samples, model_config
+from ..data.prepared import Prepared, prepare
+from ..data.samples import AgentSamples
+from ..data.scenes import SceneBatch
+from ..data.sources import add_source_arguments, load_samples
 from ..model.baselines import load_fde
 from ..model.losses import best_mode, task_loss
 from ..model.predictor import SAILConfig, SAILPredictor
@@ -128,31 +129,6 @@ class TrainConfig:
         values["model"] = SAILConfig(**values["model"])
         values["lambdas"], values["momentum"] = tuple(values["lambdas"]), tuple(values["momentum"])
         return cls(**values)
-
-
-@dataclass(frozen=True)
-class Prepared:
-    """The samples of a split, their long-tail attributes and the predictor's input."""
-
-    samples: AgentSamples
-    attributes: LongTailAttributes
-    scenes: Scenes
-
-    def __len__(self) -> int:
-        return len(self.samples)
-
-    def select(self, indices: Tensor) -> Prepared:
-        """The samples at ``indices`` with their attributes."""
-        samples = self.samples.select(indices)
-        return Prepared(samples, self.attributes.select(indices), Scenes.from_samples(samples))
-
-
-def prepare(samples: AgentSamples, baseline_fde: Tensor | None = None) -> Prepared:
-    """The samples with their attributes (see `data.long_tail_attributes`) and each agent
-    once, in its own frame (`data.scenes.Scenes`)."""
-    return Prepared(
-        samples, long_tail_attributes(samples, baseline_fde), Scenes.from_samples(samples)
-    )
 
 
 class Batch(NamedTuple):
@@ -255,7 +231,14 @@ class Trainer:
             "generator": self.generator.get_state(),
             "torch_rng": torch.get_rng_state(),
             "python_rng": random.getstate(),
+            "efc_stability": self.efc_stability(),  # derived: for the report, not resumed
         }
+
+    def efc_stability(self) -> list[tuple[int, float]]:
+        """``(epoch, ARI with the previous clustering)`` of every clustering after the first
+        (the first has no predecessor)."""
+        efc = self.objective.efc
+        return list(zip(efc.cluster_epochs[1:].tolist(), efc.stability, strict=True))
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.epoch, self.log = state["epoch"], list(state["log"])
@@ -485,6 +468,17 @@ def build_parser(description: str) -> argparse.ArgumentParser:
     return parser
 
 
+def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
+    """The paper's model for the source: K = 25 on nuScenes, 20 on ETH/UCY."""
+    modes = args.modes or (25 if args.source == "nuscenes" else 20)
+    return SAILConfig(
+        num_modes=modes,
+        history_steps=samples.history.shape[1],
+        future_steps=samples.future.shape[1],
+        dim=args.dim,
+    )
+
+
 def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainConfig:
     pedestrians = args.source == "eth_ucy"
     return TrainConfig(
@@ -523,7 +517,3 @@ def run_training(args: argparse.Namespace) -> Trainer:
 
 def main(argv: list[str] | None = None) -> None:
     run_training(build_parser(__doc__.splitlines()[0]).parse_args(argv))
-
-
-if __name__ == "__main__":
-    main()

@@ -1,6 +1,7 @@
 """Long-tail attributes (SAIL §3.3), state categories, tail subsets and their normaliser;
 `flat_attributes` computes them for flat, PyG-style agents."""
 
+from ._kinematics import last_valid_step
 from .categories import CategoryThresholds, StateCategory, state_category
 from .flat import constant_velocity, flat_attributes
 from .measures import (
@@ -23,6 +24,7 @@ __all__ = [
     "constant_velocity",
     "finite_difference_velocity",
     "flat_attributes",
+    "last_valid_step",
     "prediction_error",
     "state_category",
     "state_complexity",

@@ -38,6 +38,8 @@ def wrap_angle(angle: Tensor) -> Tensor:
     return torch.atan2(torch.sin(angle), torch.cos(angle))
 
 
-def last_valid_index(valid: Tensor) -> Tensor:
-    """``(N, T)`` bool -> ``(N,)`` index of each row's last valid step (0 for a row without any)."""
-    return (valid * torch.arange(1, valid.shape[-1] + 1, device=valid.device)).argmax(dim=-1)
+def last_valid_step(valid: Tensor) -> Tensor:
+    """``(..., T)`` bool, ``T >= 1`` → ``(...,)`` int64 index of the last True step of each
+    row, ``-1`` for a row without any (``.clamp(min=0)`` to gather from it)."""
+    steps = torch.arange(valid.shape[-1], device=valid.device)
+    return torch.where(valid, steps, -1).amax(dim=-1)

@@ -24,7 +24,7 @@ from ..checks import (
     check_valid,
     compute_dtype,
 )
-from ._kinematics import last_valid_index, motion
+from ._kinematics import last_valid_step, motion
 
 __all__ = [
     "StateComponents",
@@ -73,7 +73,7 @@ def prediction_error(pred: Tensor, gt: Tensor, valid: Tensor | None = None) -> T
     dtype = compute_dtype(pred)
     if steps == 0 or n == 0:
         return gt.new_zeros(n, dtype=dtype)
-    last = last_valid_index(valid)
+    last = last_valid_step(valid).clamp(min=0)
     rows = torch.arange(n, device=gt.device)
     final_truth = gt[rows, last].to(dtype)  # (N, 2)
     final_pred = pred[rows, :, last].to(dtype)  # (N, K, 2)

@@ -119,11 +119,7 @@ class AttributeNormalizer(LoadsWhole):
         return x
 
     def _check(self, values: Tensor, name: str) -> None:
-        check_features(name, values, f"(N, {self.num_attributes})", 2)
-        if values.shape[1] != self.num_attributes:
-            raise ValueError(
-                f"{name} must be (N, {self.num_attributes}), got {tuple(values.shape)}"
-            )
+        check_features(name, values, f"(N, {self.num_attributes})", 2, width=self.num_attributes)
 
     def _valid(self, values: Tensor, valid: Tensor | None) -> Tensor:
         if isinstance(valid, Tensor) and valid.dim() == 1:

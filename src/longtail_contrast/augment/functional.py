@@ -26,6 +26,7 @@ import numbers
 import torch
 from torch import Tensor
 
+from ..attributes._kinematics import last_valid_step
 from ..checks import check_choice, check_positions, check_result, check_valid, compute_dtype
 
 __all__ = ["random_mask", "shift", "simplify", "subset"]
@@ -450,12 +451,10 @@ def _zero_invalid(traj: Tensor, valid: Tensor) -> Tensor:
 
 def _last_valid(valid: Tensor) -> Tensor:
     """``(N, T)`` bool, True at the last valid step of each row (none for an empty row)."""
-    steps = valid.shape[1]
-    if steps == 0:
+    if valid.shape[1] == 0:
         return valid.clone()
-    time = torch.arange(steps, device=valid.device)
-    last = torch.where(valid, time, -1).amax(dim=1, keepdim=True)
-    return time == last
+    time = torch.arange(valid.shape[1], device=valid.device)
+    return time == last_valid_step(valid).unsqueeze(1)
 
 
 def _check_inputs(traj: Tensor, valid: Tensor | None) -> Tensor:

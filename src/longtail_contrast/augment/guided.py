@@ -11,6 +11,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from .. import distributed
+from .._layers import mlp
 from .._state import LoadsWhole
 from ..checks import (
     check_choice,
@@ -209,8 +210,8 @@ class AttributeGuidedAugmenter(LoadsWhole):
         intensities : Tensor
             ``(N, 4)`` in $[0, 1]$: the eval-mode intensity of each strategy.
         """
-        check_features("attributes", attributes, "(N, A)", 2)
-        self._check_attribute_width(attributes)
+        shape = f"(N, {self.num_attributes})"
+        check_features("attributes", attributes, shape, 2, width=self.num_attributes)
         logits, location = self._outputs(attributes)
         return logits.softmax(dim=1), torch.sigmoid(location)
 
@@ -242,8 +243,8 @@ class AttributeGuidedAugmenter(LoadsWhole):
             ``intensity (N,)``, ``log_prob (N,)``, ``entropy (N,)``.
         """
         valid = _check_inputs(traj, valid)
-        check_features("attributes", attributes, "(N, A)", 2)
-        self._check_attribute_width(attributes)
+        shape = f"(N, {self.num_attributes})"
+        check_features("attributes", attributes, shape, 2, width=self.num_attributes)
         n = traj.shape[0]
         if attributes.shape[0] != n:
             raise ValueError(
@@ -364,12 +365,6 @@ class AttributeGuidedAugmenter(LoadsWhole):
         weight = first.weight
         return self.phi_aug(attributes.to(device=weight.device, dtype=weight.dtype))
 
-    def _check_attribute_width(self, attributes: Tensor) -> None:
-        if attributes.shape[1] != self.num_attributes:
-            raise ValueError(
-                f"attributes must be (N, {self.num_attributes}), got {tuple(attributes.shape)}"
-            )
-
     def _augment(
         self,
         traj: Tensor,
@@ -419,24 +414,9 @@ class _StrategyGenerator(nn.Module):
 
     def __init__(self, num_attributes: int, hidden: int, num_strategies: int) -> None:
         super().__init__()
-        self.strategy = _mlp(num_attributes, hidden, num_strategies)
-        self.intensity = _mlp(num_attributes, hidden, num_strategies)
+        self.strategy = mlp(num_attributes, hidden, num_strategies, depth=3, zero_last=True)
+        self.intensity = mlp(num_attributes, hidden, num_strategies, depth=3, zero_last=True)
 
     def forward(self, attributes: Tensor) -> tuple[Tensor, Tensor]:
         """``(N, A)`` attributes to ``(N, 4)`` logits and ``(N, 4)`` intensity locations."""
         return self.strategy(attributes), self.intensity(attributes)
-
-
-def _mlp(inputs: int, hidden: int, outputs: int) -> nn.Sequential:
-    network = nn.Sequential(
-        nn.Linear(inputs, hidden),
-        nn.ReLU(),
-        nn.Linear(hidden, hidden),
-        nn.ReLU(),
-        nn.Linear(hidden, outputs),
-    )
-    last = network[-1]
-    assert isinstance(last, nn.Linear)
-    nn.init.zeros_(last.weight)
-    nn.init.zeros_(last.bias)
-    return network

@@ -75,7 +75,7 @@ class FusedDecoder(nn.Module):
 
     HiVT's ``MLPDecoder(local_embed, global_embed)`` gets $F_{fused}$ instead of its
     ``global_embed`` ``(F, N, D)`` (the $F$ modes' features); HiVT's ``forward`` is unchanged.
-    The heads' attribute predictions of the last call are ``attribute_head``'s output (keep
+    The heads' attribute predictions of the last call are ``attribute_heads``'s output (keep
     them with an `OutputCapture` on it, for the objective's ``attribute_values=``).
 
     Parameters
@@ -91,7 +91,7 @@ class FusedDecoder(nn.Module):
 
     def __init__(self, decoder: nn.Module, objective: LongTailObjective) -> None:
         super().__init__()
-        if objective.attribute_head is None:
+        if objective.attribute_heads is None:
             raise ValueError("gated fusion needs an objective with attribute heads")
         self.decoder = decoder
         self.__dict__["fuse"] = objective.fuse  # a bound method: copies follow the objective

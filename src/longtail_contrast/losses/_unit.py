@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-import torch
 from torch import Tensor
 from torch.nn import functional as F
 
-# Rows whose largest |entry| lies in [2^-40, 2^40] are normalised as they are (by F.normalize
-# itself when every row does, so values, gradients and the graph are those of F.normalize);
-# rows outside it, where the squared norm of a float32 row under- or overflows or falls below
-# F.normalize's eps of 1e-12, are first scaled by a power of two.
-_SAFE_EXPONENT = 40
+from .._scaling import power_of_two_scale
+
+# Rows whose largest |entry| is in the safe range of `power_of_two_scale` are normalised as
+# they are (by F.normalize itself when every row is, so values, gradients and the graph are
+# those of F.normalize); rows outside it, where the squared norm of a float32 row under- or
+# overflows or falls below F.normalize's eps of 1e-12, are first scaled by a power of two.
 
 
 def unit_vectors(x: Tensor, dim: int) -> Tensor:
@@ -18,7 +18,7 @@ def unit_vectors(x: Tensor, dim: int) -> Tensor:
 
     ``F.normalize`` alone maps rows with $\lVert x \rVert < 10^{-12}$ to shorter vectors and
     overflows for float32 rows near $10^{19}$, so a loss on such embeddings silently changes
-    (AMCL falls to $\log 2$). Rows outside $[2^{-40}, 2^{40}]$ are scaled by a power of two
+    (AMCL falls to $\log 2$). Rows outside $[2^{-32}, 2^{33})$ are scaled by a power of two
     first, which is exact and which the direction does not depend on; the scale is detached,
     and the gradient is the same because normalisation is scale-invariant.
 
@@ -34,11 +34,8 @@ def unit_vectors(x: Tensor, dim: int) -> Tensor:
     Tensor
         Like ``x``.
     """
-    peak = x.detach().abs().amax(dim=dim, keepdim=True)
-    exponent = torch.floor(torch.log2(peak))
-    safe = (peak == 0) | (exponent.abs() <= _SAFE_EXPONENT)
-    if bool(safe.all()):
+    scale = power_of_two_scale(x.detach().abs().amax(dim=dim, keepdim=True))
+    if bool((scale == 1).all()):
         # no scaling node in the graph: the backward sums its gradients in the same order
         return F.normalize(x, dim=dim)
-    scale = torch.where(safe, 1.0, torch.exp2(-exponent)).to(x.dtype)
-    return F.normalize(x * scale, dim=dim)
+    return F.normalize(x * scale.to(x.dtype), dim=dim)

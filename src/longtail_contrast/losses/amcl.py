@@ -19,6 +19,7 @@ from ..checks import (
     connected_zero,
     reduce_loss,
 )
+from ._masked import masked_logits
 from ._mining import Workspace, hardest_similarities, selected_similarity
 from ._unit import unit_vectors
 
@@ -71,9 +72,7 @@ class NegativeQueue(LoadsWhole):
     @torch.no_grad()
     def enqueue(self, keys: Tensor, indices: Tensor | None = None) -> None:
         """Append ``keys`` ``(B, D)`` and their ``indices`` ``(B,)`` (``None``: unknown, ``-1``)."""
-        check_features("keys", keys, f"(B, {self.dim})", 2)
-        if keys.shape[1] != self.dim:
-            raise ValueError(f"keys must be (B, {self.dim}), got {tuple(keys.shape)}")
+        check_features("keys", keys, f"(B, {self.dim})", 2, width=self.dim)
         batch = keys.shape[0]
         if indices is None:
             indices = torch.full((batch,), -1, dtype=torch.long, device=self.indices.device)
@@ -232,12 +231,10 @@ class AMCLLoss(nn.Module):
         Tensor
             Scalar, or ``(N,)`` for ``reduction="none"`` (0 where invalid).
         """
-        check_features("query", query, "(N, D)", 2)
-        check_features("key", key, "(N, D)", 2)
+        check_features("query", query, f"(N, {self.dim})", 2, width=self.dim)
+        check_features("key", key, f"(N, {self.dim})", 2)
         if key.shape != query.shape:
             raise ValueError(f"key must match query {tuple(query.shape)}, got {tuple(key.shape)}")
-        if query.shape[1] != self.dim:
-            raise ValueError(f"query must be (N, {self.dim}), got {tuple(query.shape)}")
         n = query.shape[0]
         keep = check_valid("valid", valid, (n,), query.device)
         if indices is not None:
@@ -379,12 +376,9 @@ def amcl_loss(
         ``(N,)`` losses; 0 for a query without negatives.
     """
     num_selected = selected.sum(dim=1, keepdim=True)
-    has_negatives = num_selected > 0
     weight_logits = (negative.detach() if detach_weights else negative) / weight_temperature
-    # rows without negatives get finite dummy logits so log_softmax stays NaN-free
-    weight_logits = weight_logits.masked_fill(~selected & has_negatives, float("-inf"))
-    weight_logits = weight_logits.masked_fill(~has_negatives, 0.0)
-    log_weights = weight_logits.log_softmax(dim=1)
+    # a query without negatives: its weights are masked below, whatever log_softmax gives
+    log_weights = masked_logits(weight_logits, selected, dim=1)[0].log_softmax(dim=1)
     if weight_norm == "mean":
         log_weights = log_weights + num_selected.clamp(min=1).to(negative.dtype).log()
     log_weights = log_weights.masked_fill(~selected, float("-inf"))

@@ -18,6 +18,7 @@ from ..checks import (
     connected_zero,
     reduce_loss,
 )
+from ._masked import masked_logits
 from ._unit import unit_vectors
 
 __all__ = ["FDCLLoss"]
@@ -227,15 +228,11 @@ def _fdcl_from_similarity(
     other_focus = _focusing_weight(_other_view(focus_source), focusing)
 
     if denominator == "decoupled":
-        not_negative = same_label | eye
-        has_negatives = ~not_negative.all(dim=1)
-        # rows without negatives keep a finite bias, so the lse and its gradient stay NaN-free
-        negative_bias = torch.zeros(n, n, dtype=logits.dtype, device=logits.device)
-        negative_bias = negative_bias.masked_fill(
-            not_negative & has_negatives.unsqueeze(1), float("-inf")
-        )
-        negative_lse = torch.logsumexp(logits + negative_bias[None, :, None, :], dim=(2, 3))
-        negative_lse = negative_lse.masked_fill(~has_negatives, float("-inf"))  # (2, N)
+        # N_i at sample level: both views of each negative sample count
+        negatives = ~(same_label | eye)[None, :, None, :].expand_as(logits)
+        masked, has_negatives = masked_logits(logits, negatives, dim=(2, 3))
+        negative_lse = torch.logsumexp(masked, dim=(2, 3))
+        negative_lse = negative_lse.masked_fill(~has_negatives.view(2, n), float("-inf"))  # (2, N)
         other_log_denominator = torch.logaddexp(other_logit, negative_lse)  # (2, N)
     else:
         self_mask = torch.eye(2 * n, dtype=torch.bool, device=similarity.device).view(2, n, 2, n)

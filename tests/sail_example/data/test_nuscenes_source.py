@@ -14,10 +14,11 @@ pytest.importorskip("nuscenes")
 
 from examples.sail.data.nuscenes_schema import ensure_database
 from examples.sail.data.nuscenes_source import NuScenesSource, quaternion_yaw
+from examples.sail.data.prepared import prepare
 from examples.sail.data.samples import to_frame
 from examples.sail.report.evaluate import evaluate_run
 from examples.sail.training.checkpoints import CHECKPOINT
-from examples.sail.training.trainer import TrainConfig, Trainer, prepare
+from examples.sail.training.trainer import TrainConfig, Trainer
 from examples.sail.training.trainer import main as train_main
 
 TINY = {"scene_seconds": 10.0, "vehicles_per_scene": 6}

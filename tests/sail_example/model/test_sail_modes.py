@@ -9,12 +9,13 @@ from dataclasses import replace
 import pytest
 import torch
 
+from examples.sail.data.prepared import Prepared, prepare
 from examples.sail.data.samples import AgentSamples
 from examples.sail.data.scenes import SceneBatch, Scenes
+from examples.sail.model.errors import predict
 from examples.sail.model.losses import best_mode, task_loss
 from examples.sail.model.predictor import SAILConfig, SAILPredictor
-from examples.sail.report.evaluate import predict
-from examples.sail.training.trainer import PARTS, Prepared, TrainConfig, Trainer, prepare
+from examples.sail.training.trainer import PARTS, TrainConfig, Trainer
 
 pytestmark = pytest.mark.slow
 

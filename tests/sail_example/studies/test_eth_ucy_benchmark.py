@@ -11,11 +11,11 @@ import pytest
 import torch
 from _eth_ucy_cache import fake_cache
 
+from examples.sail.data.prepared import prepare
 from examples.sail.data.samples import AgentSamples
 from examples.sail.studies import eth_ucy_report as eth_report
 from examples.sail.studies import eth_ucy_runs as bench
 from examples.sail.studies.run_cache import is_cached, save_result
-from examples.sail.training.trainer import prepare
 
 pytestmark = pytest.mark.slow
 

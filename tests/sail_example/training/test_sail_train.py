@@ -15,10 +15,11 @@ import pytest
 import torch
 
 from examples.sail.data.eth_ucy import read_windows
+from examples.sail.data.prepared import prepare
+from examples.sail.model.errors import predict
 from examples.sail.model.predictor import SAILConfig
-from examples.sail.report.evaluate import predict
 from examples.sail.training.checkpoints import load_checkpoint, save_checkpoint
-from examples.sail.training.trainer import TrainConfig, Trainer, prepare
+from examples.sail.training.trainer import TrainConfig, Trainer
 
 pytestmark = pytest.mark.slow
 
@@ -178,7 +179,7 @@ def test_the_trainer_is_built_on_the_objective(tmp_path: Path) -> None:
     trainer = Trainer(options, data)
     objective = trainer.objective
     # the decoder reads the heads L_attr supervises; the momentum copy is of the predictor
-    assert objective.attribute_head is trainer.model.attribute_heads
+    assert objective.attribute_heads is trainer.model.attribute_heads
     assert objective.key_encoder.online.model is trainer.model
     optimised = {id(p) for group in trainer.optimizer.param_groups for p in group["params"]}
     assert all(id(p) in optimised for p in objective.projection.parameters())

@@ -1,0 +1,25 @@
+"""Power-of-two rescaling: what keeps float32 squared norms and distances finite and normal for
+features of any finite magnitude."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+# Peaks |x| within [2^-32, 2^33) are used as they are: a float32 squared norm or distance of
+# up to 2^60 such entries neither overflows (2^128) nor falls below the normal range (2^-126),
+# and stays above F.normalize's eps of 1e-12 at the low end.
+SAFE_EXPONENT = 32
+
+
+def power_of_two_scale(peak: Tensor) -> Tensor:
+    """Per element of ``peak`` (``|x|`` maxima, any shape): 1 where it is 0, non-finite or
+    ``2^-32 <= peak < 2^33`` (``floor(log2 peak)`` within ``±32``); else the power of two that
+    brings it into ``[0.5, 1)``.
+
+    A power of two scales exactly, and what is computed from the scaled values (a direction, a
+    clustering) does not depend on the scale.
+    """
+    _, exponent = torch.frexp(peak)  # peak = m 2^exponent, m in [0.5, 1)
+    safe = (peak == 0) | ~torch.isfinite(peak) | ((exponent - 1).abs() <= SAFE_EXPONENT)
+    return torch.where(safe, 1.0, torch.ldexp(torch.ones_like(peak), -exponent))

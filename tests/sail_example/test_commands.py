@@ -1,0 +1,59 @@
+"""The example's one entry point, ``python -m examples.sail COMMAND``: the list of commands, each
+command's ``--help``, the aliases of the old entry points, and the docs' copy of the list."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from examples.sail import __main__ as entry
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_without_a_command_it_lists_every_command(capsys: pytest.CaptureFixture[str]) -> None:
+    entry.main([])
+    listed = capsys.readouterr().out
+    assert listed == entry.usage() + "\n"
+    for command in entry.COMMANDS:
+        assert re.search(rf"^  {re.escape(command)} +\S", listed, re.MULTILINE), command
+
+
+@pytest.mark.parametrize("command", list(entry.COMMANDS))
+def test_each_command_has_its_help_under_its_own_name(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    program = sys.argv[0]
+    with pytest.raises(SystemExit) as stop:
+        entry.main([command, "--help"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.startswith(f"usage: python -m examples.sail {command} ")
+    assert sys.argv[0] == program  # the name is lent to argparse, then given back
+
+
+def test_an_unknown_command_names_itself_and_the_list() -> None:
+    with pytest.raises(SystemExit, match=r"unknown command 'trian'[\s\S]*commands:"):
+        entry.main(["trian", "--epochs", "1"])
+
+
+@pytest.mark.parametrize(
+    ("alias", "command"),
+    [("train", "train"), ("evaluate", "evaluate"), ("eth_ucy_benchmark", "benchmark")],
+)
+def test_the_old_entry_points_are_aliases_with_the_same_flags(alias: str, command: str) -> None:
+    def help_of(*module: str) -> str:
+        return subprocess.run(
+            [sys.executable, "-m", *module, "--help"],
+            cwd=ROOT, capture_output=True, text=True, check=True,
+        ).stdout  # fmt: skip
+
+    assert help_of(f"examples.sail.{alias}") == help_of("examples.sail", command)
+
+
+def test_the_docs_show_the_list_as_the_entry_point_prints_it() -> None:
+    page = (ROOT / "docs" / "examples" / "index.md").read_text()
+    assert f"```text\n{entry.usage()}\n```" in page
