@@ -57,3 +57,29 @@ def test_the_old_entry_points_are_aliases_with_the_same_flags(alias: str, comman
 def test_the_docs_show_the_list_as_the_entry_point_prints_it() -> None:
     page = (ROOT / "docs" / "examples" / "index.md").read_text()
     assert f"```text\n{entry.usage()}\n```" in page
+
+
+def test_the_docs_flag_table_lists_every_training_flag_with_its_default() -> None:
+    """Each flag of ``train`` has a row in the Examples page's table, and a default written
+    there as a value (in backticks) is the parser's, which the configuration's field gives."""
+    from examples.sail.training.trainer import build_parser
+
+    page = (ROOT / "docs" / "examples" / "index.md").read_text()
+    table = page[page.index("| Flag | Default | Meaning |") :].split("\n\n")[0]
+    rows: dict[str, str] = {}
+    for flags, default in re.findall(r"^\| (`--[^|]+) \| ([^|]+) \|", table, re.MULTILINE):
+        for flag in re.findall(r"`(--[\w-]+)`", flags):
+            rows[flag] = default.strip()
+    for action in build_parser("train")._actions:
+        flags = [flag for flag in action.option_strings if flag not in ("-h", "--help")]
+        if not flags:
+            continue
+        listed = [flag for flag in flags if flag in rows]
+        assert listed, f"{flags} has no row"
+        written = re.fullmatch(r"`([^`]+)`", rows[listed[0]])
+        if written and not listed[0].startswith("--no-"):
+            value = written.group(1)
+            if isinstance(action.default, int | float) and not isinstance(action.default, bool):
+                assert float(value) == action.default, listed[0]
+            else:
+                assert value == str(action.default), listed[0]

@@ -40,6 +40,7 @@ from longtail_contrast import AttributeHeads
 from longtail_contrast.checks import check_features, check_positions, check_valid, describe
 
 from ..data.scenes import LaneBatch, SceneBatch
+from ..flags import option
 from .lanes import LaneGraphEncoder
 from .layers import AgentEncoder, SceneInteractor, last_valid, mlp, shared_input_gru
 from .scorer import ModeInputs, ModeScorer
@@ -64,7 +65,7 @@ class SAILConfig:
     ``num_modes`` is 20 for ETH/UCY and 25 for nuScenes.
     """
 
-    dim: int = 32
+    dim: int = option(32, "the embedding width D")
     num_modes: int = 20
     history_steps: int = 8
     future_steps: int = 12

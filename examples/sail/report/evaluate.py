@@ -2,7 +2,7 @@
 
 ``python -m examples.sail evaluate --run runs/nuscenes``
 
-Reads the run's ``run.json`` (the data flags it was trained with) and ``checkpoint.pt``,
+Reads the run's ``checkpoint.pt`` (its model, training and data-source configuration),
 predicts the evaluation split with the inference path only (`SAILPredictor.predict`: no
 augmenter, momentum encoder, AMCL, FDCL or attribute supervision), saves the predictions as
 ``predictions.pt`` and writes ``report/`` (see `report.write_report`) with the run and the
@@ -13,14 +13,14 @@ compares saved runs (e.g. the full model and an ablation).
 from __future__ import annotations
 
 import argparse
-import json
+from dataclasses import replace
 from pathlib import Path
 
 import torch
 from torch import Tensor
 
 from ..data.prepared import Prepared, prepare
-from ..data.sources import load_samples
+from ..data.sources import SourceConfig, load_samples
 from ..model.baselines import constant_velocity, load_fde
 from ..model.errors import predict
 from ..model.predictor import SAILPredictor
@@ -83,31 +83,28 @@ def run_name(config: TrainConfig) -> str:
 def evaluate_run(
     run: Path, eval_split: str | None = None, baseline_fde: Path | None = None
 ) -> Path:
-    """Predict the evaluation split of a trained run; write predictions and the report."""
+    """Predict the evaluation split of a trained run (its source as its checkpoint stores it,
+    ``eval_split`` if given); write the predictions and the report."""
     state = load_checkpoint(run / CHECKPOINT)
     config = TrainConfig.from_dict(state["config"])
-    flags = json.loads((run / "run.json").read_text())
-    eval_split = eval_split or flags.get("eval_split")
-    args = argparse.Namespace(
-        source=flags["source"],
-        dataroot=Path(flags["dataroot"]) if "dataroot" in flags else None,
-        version=flags.get("version", "v1.0-mini"),
-        train_split=None,
-        eval_split=eval_split,
-        root=Path(flags["root"]) if "root" in flags else None,
-        scene=flags.get("scene", "eth"),
-        max_neighbours=int(flags.get("max_neighbours", 16)),
-    )
-    samples = load_samples(args, "eval")
+    if state.get("source") is None:
+        raise SystemExit(
+            f"{run / CHECKPOINT} does not record its data source (trained before runs stored "
+            "it): train it again"
+        )
+    source = SourceConfig.from_dict(state["source"])
+    source = replace(source, eval_split=eval_split or source.eval_split)
+    samples = load_samples(source, "eval")
     fde = None if baseline_fde is None else load_fde(baseline_fde, len(samples))
     data = prepare(samples, fde)
     model = SAILPredictor(config.model)
     model.load_state_dict(state["model"])
-    ours = model_run(flags.get("name") or run_name(config), model, data, state)
+    ours = model_run(state["name"] or run_name(config), model, data, state)
     ours.save(run / "predictions.pt")
-    title = f"SAIL on {args.source} ({'test' if args.source == 'eth_ucy' else 'validation'})"
+    evaluated = "test" if source.source == "eth_ucy" else "validation"
+    title = f"SAIL on {source.source} ({evaluated})"
     # Table 2 reads 2 s of prediction on nuScenes and the whole 4.8 s on ETH/UCY (paper)
-    error_horizon = 2.0 if args.source == "nuscenes" else None
+    error_horizon = 2.0 if source.source == "nuscenes" else None
     return write_report(run / "report", [ours, baseline_run(data)], title, error_horizon)
 
 

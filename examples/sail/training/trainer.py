@@ -53,7 +53,8 @@ from longtail_contrast.attributes import AttributeNormalizer
 from ..data.prepared import Prepared, prepare
 from ..data.samples import AgentSamples
 from ..data.scenes import SceneBatch
-from ..data.sources import add_source_arguments, load_samples
+from ..data.sources import SourceConfig, add_source_arguments, load_samples
+from ..flags import add_fields, field_values, option
 from ..model.baselines import load_fde
 from ..model.losses import best_mode, task_loss
 from ..model.predictor import SAILConfig, SAILPredictor
@@ -92,34 +93,49 @@ class TrainConfig:
     prints both, before choosing it.
     """
 
-    epochs: int = 120
-    batch_size: int = 32
-    lr: float = 5e-4
-    seed: int = 0
+    epochs: int = option(120, "epochs (the paper's schedule is defined over 120)")
+    batch_size: int = option(32, "targets per step")
+    lr: float = option(5e-4, "Adam's learning rate")
+    seed: int = option(0, "the run's seed (data order, initialisation, augmentation, EFC)")
     lambdas: tuple[float, float, float] = (1.0, 1.0, 0.1)
-    warmup_epochs: int = 10
-    recluster_every: int = 5
+    warmup_epochs: int = option(10, "epochs before the first clustering (AMCL alone)")
+    recluster_every: int = option(5, "epochs between re-clusterings after the warm-up")
     num_clusters: int = 5
     queue_size: int = 4096
     num_negatives: int = 256
     momentum: tuple[float, float] = (0.95, 0.999)
     max_simplify: float = 0.5
     max_shift: float = 1.0
-    agta: bool = True
-    adp: bool = True
-    amcl: bool = True
-    efc: bool = True
-    fdcl: bool = True
-    workers: int = 0
-    samples_per_epoch: int | None = None
+    agta: bool = option(True, "A: the attribute-guided augmenter learns its policy")
+    adp: bool = option(True, "B: L_attr supervises the attribute heads")
+    amcl: bool = option(True, "C: L_amcl against the momentum model")
+    efc: bool = option(True, "D: re-cluster every few epochs (off: once, then fixed)")
+    fdcl: bool = option(True, "E: L_fdcl under EFC's pseudo-labels")
+    workers: int = option(0, "DataLoader workers (spawn)", minimum=0)
+    samples_per_epoch: int | None = option(
+        None, "a fresh random subset of this many training samples per epoch (default: all)",
+        minimum=1,
+    )  # fmt: skip
     scene_targets: int | None = 4
-    mode_refit_epochs: int = 16
+    mode_refit_epochs: int = option(
+        16, "passes of L_cls alone that fit the mode scorer after the last epoch (0: none)",
+        minimum=0,
+    )  # fmt: skip
     mode_refit_batch_size: int = 512
-    fdcl_during_warmup: bool = False
-    fdcl_view: str = "online"
-    efc_normalize: bool = False
-    projection_dim: int | None = None
-    bf16: bool = False
+    fdcl_during_warmup: bool = option(
+        False, "FDCL from the first step (the paper: only after the first clustering)"
+    )
+    fdcl_view: str = option(
+        "online", "FDCL's second view: a second online pass (the paper) or the momentum key",
+        choices=("online", "key"),
+    )  # fmt: skip
+    efc_normalize: bool = option(False, "EFC clusters L2-normalised embeddings")
+    projection_dim: int | None = option(
+        None, "hidden width of a projection head before AMCL and FDCL (default: none)", minimum=1
+    )
+    bf16: bool = option(
+        False, "the loss terms under bfloat16 autocast (faster only on CPUs with AMX: measure)"
+    )
     model: SAILConfig = field(default_factory=SAILConfig)
 
     @classmethod
@@ -176,11 +192,20 @@ class _Embedder(nn.Module):
 class Trainer:
     """The training state of one run; `state_dict` holds all of it."""
 
-    def __init__(self, config: TrainConfig, train: Prepared) -> None:
+    def __init__(
+        self,
+        config: TrainConfig,
+        train: Prepared,
+        *,
+        source: SourceConfig | None = None,
+        name: str | None = None,
+    ) -> None:
         if config.fdcl_view == "key" and not (config.amcl and config.fdcl):
             raise ValueError("fdcl_view='key' is FDCL on AMCL's momentum key: it needs both on")
         self.config = config
         self.train = train
+        # where the samples came from and the run's name: what evaluation reads back
+        self.source, self.name = source, name
         torch.manual_seed(config.seed)
         random.seed(config.seed)
         self.generator = torch.Generator().manual_seed(config.seed)
@@ -232,6 +257,8 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "python_rng": random.getstate(),
             "efc_stability": self.efc_stability(),  # derived: for the report, not resumed
+            "source": None if self.source is None else self.source.to_dict(),
+            "name": self.name,
         }
 
     def efc_stability(self) -> list[tuple[int, float]]:
@@ -370,9 +397,18 @@ class Trainer:
         return loss, terms
 
 
-def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) -> Trainer:
-    """Train to ``config.epochs``, checkpointing after each epoch; resume when asked."""
-    trainer = Trainer(config, data)
+def train(
+    config: TrainConfig,
+    data: Prepared,
+    out: Path,
+    resume: bool = False,
+    *,
+    source: SourceConfig | None = None,
+    name: str | None = None,
+) -> Trainer:
+    """Train to ``config.epochs``, checkpointing after each epoch; resume when asked. The
+    checkpoint also holds ``source`` and ``name``, for evaluation."""
+    trainer = Trainer(config, data, source=source, name=name)
     if resume and (out / CHECKPOINT).exists():
         state = load_checkpoint(out / CHECKPOINT)
         saved, wanted = dict(state["config"]), asdict(config)
@@ -393,84 +429,33 @@ def train(config: TrainConfig, data: Prepared, out: Path, resume: bool = False) 
     return trainer
 
 
-def _count(minimum: int) -> Any:
-    """An argparse type: an integer >= ``minimum``."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = minimum - 1
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
-        return value
-
-    return parse
+NUSCENES_MODES = 25  # K on nuScenes (paper); ETH/UCY takes SAILConfig's default, 20
 
 
 def build_parser(description: str) -> argparse.ArgumentParser:
+    """The training flags: the source's and `TrainConfig`'s, generated from their fields, the
+    model's K and D, and where the run goes."""
     parser = argparse.ArgumentParser(description=description)
     add_source_arguments(parser)
     group = parser.add_argument_group("training")
-    group.add_argument("--epochs", type=int, default=120)
-    group.add_argument("--warmup-epochs", type=int, default=10)
-    group.add_argument("--recluster-every", type=int, default=5)
-    group.add_argument("--batch-size", type=int, default=32)
-    group.add_argument("--lr", type=float, default=5e-4)
-    group.add_argument("--modes", type=int, default=None, help="K (default 25 / 20)")
-    group.add_argument("--dim", type=int, default=32)
-    group.add_argument("--seed", type=int, default=0)
-    group.add_argument("--workers", type=int, default=0, help="DataLoader workers (spawn)")
+    add_fields(group, TrainConfig)
     group.add_argument(
-        "--samples-per-epoch",
-        type=_count(1),
-        default=None,
-        help="a fresh random subset of this many training samples per epoch (default: all)",
-    )
-    group.add_argument(
-        "--mode-refit-epochs",
-        type=_count(0),
-        default=TrainConfig.mode_refit_epochs,
-        help="passes of L_cls alone that fit the mode scorer after the last epoch (0: none)",
-    )
-    group.add_argument(
-        "--fdcl-during-warmup",
-        action="store_true",
-        help="FDCL from the first step (default, the paper: only after the first clustering)",
-    )
-    group.add_argument(
-        "--fdcl-view",
-        choices=("online", "key"),
-        default="online",
-        help="FDCL's second view: a second online pass (the paper) or the momentum key",
-    )
-    group.add_argument(
-        "--efc-normalize", action="store_true", help="EFC clusters L2-normalised embeddings"
-    )
-    group.add_argument(
-        "--bf16",
-        action="store_true",
-        help="the loss terms under bfloat16 autocast (faster only on CPUs with AMX: measure)",
-    )
-    group.add_argument(
-        "--projection-dim",
-        type=_count(1),
-        default=None,
-        help="hidden width of a projection head before AMCL and FDCL (default: none)",
-    )
+        "--modes", type=int, default=None,
+        help=f"K (default {NUSCENES_MODES} on nuScenes, {SAILConfig.num_modes} on ETH/UCY)",
+    )  # fmt: skip
+    add_fields(group, SAILConfig, only=("dim",))
     group.add_argument("--out", type=Path, default=Path("runs/sail"))
     group.add_argument(
         "--name", default=None, help="the run's name in reports (default: SAIL w/o <parts off>)"
     )
     group.add_argument("--resume", action="store_true")
-    for part in PARTS:
-        group.add_argument(f"--no-{part}", dest=part, action="store_false")
     return parser
 
 
 def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
-    """The paper's model for the source: K = 25 on nuScenes, 20 on ETH/UCY."""
-    modes = args.modes or (25 if args.source == "nuscenes" else 20)
+    """The paper's model for the source (K = 25 on nuScenes, 20 on ETH/UCY), sized to the
+    samples' history and future."""
+    modes = args.modes or (NUSCENES_MODES if args.source == "nuscenes" else SAILConfig.num_modes)
     return SAILConfig(
         num_modes=modes,
         history_steps=samples.history.shape[1],
@@ -480,39 +465,30 @@ def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
 
 
 def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainConfig:
+    """The run's `TrainConfig` from the flags of `build_parser`: the augmenter scaled to the
+    source's agents, the model to its samples."""
     pedestrians = args.source == "eth_ucy"
     return TrainConfig(
-        max_simplify=0.2 if pedestrians else 0.5,
-        max_shift=0.3 if pedestrians else 1.0,
-        epochs=args.epochs,
-        batch_size=args.batch_size,
-        lr=args.lr,
-        seed=args.seed,
-        warmup_epochs=args.warmup_epochs,
-        recluster_every=args.recluster_every,
-        workers=args.workers,
-        samples_per_epoch=args.samples_per_epoch,
-        mode_refit_epochs=args.mode_refit_epochs,
-        fdcl_during_warmup=args.fdcl_during_warmup,
-        fdcl_view=args.fdcl_view,
-        efc_normalize=args.efc_normalize,
-        projection_dim=args.projection_dim,
-        bf16=args.bf16,
+        **field_values(TrainConfig, args),
+        max_simplify=0.2 if pedestrians else TrainConfig.max_simplify,
+        max_shift=0.3 if pedestrians else TrainConfig.max_shift,
         model=model_config(args, samples),
-        **{part: getattr(args, part) for part in PARTS},
     )
 
 
 def run_training(args: argparse.Namespace) -> Trainer:
     """Train on the flags of `build_parser`; writes ``run.json`` and the checkpoint to
     ``args.out``."""
-    samples = load_samples(args, "train")
+    source = SourceConfig(**field_values(SourceConfig, args))
+    samples = load_samples(source, "train")
     fde = None if args.baseline_fde is None else load_fde(args.baseline_fde, len(samples))
     config = config_from_args(args, samples)
     args.out.mkdir(parents=True, exist_ok=True)
+    # a record for people; evaluation reads the checkpoint's configuration
     flags = {key: str(value) for key, value in vars(args).items() if value is not None}
     (args.out / "run.json").write_text(json.dumps(flags, indent=2) + "\n")
-    return train(config, prepare(samples, fde), args.out, args.resume)
+    data = prepare(samples, fde)
+    return train(config, data, args.out, args.resume, source=source, name=args.name)
 
 
 def main(argv: list[str] | None = None) -> None:
