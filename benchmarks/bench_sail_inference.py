@@ -29,7 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's
 from examples.sail.data.prepared import prepare
 from examples.sail.data.samples import AgentSamples, LaneGraph
 from examples.sail.model.predictor import SAILConfig, SAILPredictor
-from examples.sail.training.trainer import TrainConfig, Trainer
+from examples.sail.training.config import TrainConfig
+from examples.sail.training.trainer import Trainer
 
 AGENTS, HISTORY, FUTURE, LANE_NODES, DT = 12, 5, 12, 64, 0.5
 PAPER_MS = 18.0

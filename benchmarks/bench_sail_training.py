@@ -37,7 +37,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's
 from examples.sail.data.prepared import prepare
 from examples.sail.data.samples import AgentSamples, keep_nearest, to_frame
 from examples.sail.model.predictor import SAILConfig
-from examples.sail.training.trainer import PARTS, TrainConfig, Trainer, _Batches
+from examples.sail.training.config import PARTS, TrainConfig
+from examples.sail.training.trainer import Trainer, _Batches
 
 HISTORY, FUTURE, NEIGHBOURS, MODES, DT = 8, 12, 16, 20, 0.4
 PEOPLE, TARGETS = 39, 9  # per window, as ETH/UCY's

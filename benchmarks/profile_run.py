@@ -36,11 +36,11 @@ sys.path.insert(0, os.getcwd())  # the checkout whose examples/ the command runs
 PHASES = (
     ("data: read the split", "examples.sail.data.eth_ucy", "EthUcySource.samples"),
     ("data: read the split", "examples.sail.data.nuscenes_source", "NuScenesSource.samples"),
-    ("data: attributes and scenes", "examples.sail.training.trainer", "prepare"),
+    ("data: attributes and scenes", "examples.sail.data.prepared", "prepare"),
     ("set-up: trainer", "examples.sail.training.trainer", "Trainer.__init__"),
     ("training epochs", "examples.sail.training.trainer", "Trainer.train_epoch"),
     ("mode-scorer refit", "examples.sail.training.trainer", "Trainer.refit_mode_scorer"),
-    ("evaluation (validation, test)", "examples.sail.report.evaluate", "predict"),
+    ("evaluation (validation, test)", "examples.sail.model.errors", "predict"),
     ("writing results", "examples.sail.training.checkpoints", "save_checkpoint"),
     ("writing results", "examples.sail.studies.run_cache", "save_result"),
 )

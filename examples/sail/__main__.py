@@ -15,7 +15,7 @@ import sys
 # need matplotlib and scipy, the nuScenes source nuscenes-devkit)
 COMMANDS = {
     "demo": "examples.sail.demo",
-    "train": "examples.sail.training.trainer",
+    "train": "examples.sail.training.cli",
     "evaluate": "examples.sail.report.evaluate",
     "report": "examples.sail.report.cli",
     "benchmark": "examples.sail.studies.eth_ucy_runs",

@@ -20,7 +20,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .report.evaluate import evaluate_run
-from .training.trainer import build_parser, run_training
+from .training.cli import build_parser, run_training
 
 DEFAULT_DATAROOT = Path("data/nuscenes-synthetic")
 DEFAULT_OUT = Path("runs/demo")

@@ -1,5 +1,5 @@
 """``python -m examples.sail.train``: an alias of ``python -m examples.sail train`` with the
-same flags, so that old command lines keep running (see `examples.sail.training.trainer`)."""
+same flags, so that old command lines keep running (see `examples.sail.training.cli`)."""
 
 import sys
 

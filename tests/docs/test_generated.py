@@ -137,7 +137,7 @@ def test_the_counts_quoted_on_the_results_pages_are_the_committed_runs() -> None
 
     from examples.sail.studies.eth_ucy_runs import Budget
     from examples.sail.studies.synthetic import SyntheticBudget
-    from examples.sail.training.trainer import TrainConfig
+    from examples.sail.training.config import TrainConfig
     from longtail_contrast.attributes import tail_subsets
 
     results, study = (DOCS / "results" / n for n in ("eth_ucy.md", "study.md"))

@@ -62,7 +62,7 @@ def test_the_docs_show_the_list_as_the_entry_point_prints_it() -> None:
 def test_the_docs_flag_table_lists_every_training_flag_with_its_default() -> None:
     """Each flag of ``train`` has a row in the Examples page's table, and a default written
     there as a value (in backticks) is the parser's, which the configuration's field gives."""
-    from examples.sail.training.trainer import build_parser
+    from examples.sail.training.cli import build_parser
 
     page = (ROOT / "docs" / "examples" / "index.md").read_text()
     table = page[page.index("| Flag | Default | Meaning |") :].split("\n\n")[0]

@@ -25,7 +25,7 @@ from ..model.baselines import constant_velocity, load_fde
 from ..model.errors import predict
 from ..model.predictor import SAILPredictor
 from ..training.checkpoints import CHECKPOINT, load_checkpoint
-from ..training.trainer import PARTS, TrainConfig
+from ..training.config import PARTS, TrainConfig
 from . import RunPredictions, write_report
 
 __all__ = ["baseline_run", "evaluate_run", "model_run"]

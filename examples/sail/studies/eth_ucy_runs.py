@@ -51,7 +51,8 @@ from ..data.prepared import Prepared, prepare
 from ..model.baselines import constant_velocity
 from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
-from ..training.trainer import TrainConfig, Trainer
+from ..training.config import TrainConfig
+from ..training.trainer import Trainer
 from .eth_ucy_report import (
     collect,
     plot_tails,

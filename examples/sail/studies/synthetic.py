@@ -36,7 +36,8 @@ from ..data.traffic_world import BEHAVIOURS, WorldOptions, sample_behaviour, sim
 from ..model.baselines import constant_velocity
 from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
-from ..training.trainer import TrainConfig, Trainer
+from ..training.config import TrainConfig
+from ..training.trainer import Trainer
 from .run_cache import is_cached, save_result
 from .stopping import train_keeping_best
 from .variants import TRAINED, with_variant

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from ..training.trainer import TrainConfig
+from ..training.config import TrainConfig
 
 __all__ = ["OPTIONS", "SETTINGS", "TABLE8", "TRAINED", "with_variant"]
 

@@ -1,43 +1,12 @@
-"""Train the SAIL predictor with the library's long-tail components, on nuScenes or ETH/UCY.
-
-``python -m examples.sail train --source nuscenes --dataroot PATH --out runs/nuscenes``
-``python -m examples.sail train --source eth_ucy --root PATH/TO/eth_ucy --scene eth --out runs/eth``
-
-Per step: L = L_task + λ1 L_attr + λ2 L_amcl + λ3 L_fdcl (paper: λ = 1, 1, 0.1). The long-tail
-terms and all their state (the momentum copy, AMCL's queue, EFC, FDCL, the attribute heads and
-the λ) are one `longtail_contrast.LongTailObjective`, the object a HiVT or QCNet user adds; the
-trainer keeps what is the example's own: the data, the predictor, L_task and the augmenter's
-policy loss. Per term:
-
-* L_attr (ADP) supervises the attribute heads with the normalised (y_e, y_r, y_s) of each
-  sample (y_e: the constant-velocity baseline's FDE, or another model's per-sample minFDE given
-  with ``--baseline-fde``);
-* the attribute-guided augmenter (AGTA) makes the second view of each history, and learns from
-  the distance between the two views' embeddings (REINFORCE);
-* L_amcl contrasts the online embedding with the momentum model's embedding of the second view;
-* L_fdcl pulls the two views together under EFC's pseudo-labels (re-clustered after the warm-up
-  and every few epochs); during the warm-up only with ``--fdcl-during-warmup`` (the paper trains
-  AMCL alone there).
-
-``--efc-normalize`` clusters L2-normalised embeddings and ``--projection-dim`` adds a projection
-head before the contrastive terms (options of the objective; the paper has neither).
-
-The ablations of the paper's Table 8 are flags: ``--no-agta`` (A: the augmenter's policy stays
-uniform, i.e. one random strategy per sample), ``--no-adp`` (B: no L_attr), ``--no-amcl`` (C),
-``--no-efc`` (D: pseudo-labels clustered once after the warm-up, then fixed), ``--no-fdcl``
-(E). After the last epoch the mode scorer is fitted again on the final predictor's modes
-(``mode_refit_epochs`` passes of L_cls alone; its inputs are detached, so nothing else
-changes). A checkpoint with everything needed to resume is written atomically after each epoch;
-``--resume`` continues from it. ``python -m examples.sail evaluate --run OUT`` writes the report.
-"""
+"""The training loop of the SAIL predictor: `Trainer` holds a run's whole state (`state_dict`)
+and trains it epoch by epoch with the library's `LongTailObjective`; `train` runs it to the
+configured epochs with a checkpoint after each. The command is `training.cli`."""
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import random
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -50,101 +19,16 @@ from tqdm import tqdm
 from longtail_contrast import AttributeGuidedAugmenter, LongTailObjective
 from longtail_contrast.attributes import AttributeNormalizer
 
-from ..data.prepared import Prepared, prepare
-from ..data.samples import AgentSamples
+from ..data.prepared import Prepared
 from ..data.scenes import SceneBatch
-from ..data.sources import SourceConfig, add_source_arguments, load_samples
-from ..flags import add_fields, field_values, option
-from ..model.baselines import load_fde
+from ..data.sources import SourceConfig
 from ..model.losses import best_mode, task_loss
-from ..model.predictor import SAILConfig, SAILPredictor
+from ..model.predictor import SAILPredictor
 from ..model.scorer import ModeInputs
 from .checkpoints import CHECKPOINT, load_checkpoint, save_checkpoint
+from .config import TrainConfig
 
-PARTS = ("agta", "adp", "amcl", "efc", "fdcl")
 _INFERENCE_BATCH = 256  # targets per forward pass without gradients
-
-
-@dataclass
-class TrainConfig:
-    """Everything a run depends on (saved in the checkpoint); defaults are the paper's.
-
-    ``agta``, ``adp``, ``amcl``, ``efc`` and ``fdcl`` switch the long-tail parts on; each
-    ``False`` is one ablation of the paper's Table 8. ``max_simplify`` and ``max_shift`` (m)
-    scale the augmenter to the agents: the vehicle defaults, and 0.2 / 0.3 for pedestrians.
-    ``workers`` does not change the results. ``samples_per_epoch`` caps an epoch to a fresh
-    random subset of that many samples (``None``: all of them), to fit a CPU budget. A batch
-    holds a scene's targets in runs of at most ``scene_targets`` (``None``: whole scenes),
-    each run's agents encoded once (`data.scenes.Scenes.order`).
-    ``mode_refit_epochs`` passes of L_cls alone fit the mode scorer on the final predictor's
-    modes after the last epoch (0: the scorer keeps what joint training gave it). They cost a
-    forward pass over the training samples, whose scorer inputs are held in memory
-    (``N × (D + K D + 2 T_h + 2 K T_f)`` floats), and steps of the small scorer only: in
-    batches as large as leave 64 steps per pass, between ``batch_size`` and
-    ``mode_refit_batch_size``, with the learning rate scaled by the square root of the
-    batch's ratio to ``batch_size`` (a step of the scorer costs about the same at 32 samples
-    as at 512, so batches of 32 made the refit a third of a short ETH/UCY run).
-    ``fdcl_during_warmup``, ``fdcl_view``, ``efc_normalize`` and ``projection_dim`` are the
-    options of `LongTailObjective` of the same names (their defaults are the paper's reading);
-    with ``fdcl_view="key"`` the step makes no second online pass, and the augmenter's reward
-    is the distance to the momentum embedding of the view. ``bf16`` runs the loss terms under
-    bfloat16 autocast (backward and the optimiser step outside it): faster only where the
-    CPU has bf16 matrix units (AMX); measure with ``benchmarks/bench_sail_training.py``, which
-    prints both, before choosing it.
-    """
-
-    epochs: int = option(120, "epochs (the paper's schedule is defined over 120)")
-    batch_size: int = option(32, "targets per step")
-    lr: float = option(5e-4, "Adam's learning rate")
-    seed: int = option(0, "the run's seed (data order, initialisation, augmentation, EFC)")
-    lambdas: tuple[float, float, float] = (1.0, 1.0, 0.1)
-    warmup_epochs: int = option(10, "epochs before the first clustering (AMCL alone)")
-    recluster_every: int = option(5, "epochs between re-clusterings after the warm-up")
-    num_clusters: int = 5
-    queue_size: int = 4096
-    num_negatives: int = 256
-    momentum: tuple[float, float] = (0.95, 0.999)
-    max_simplify: float = 0.5
-    max_shift: float = 1.0
-    agta: bool = option(True, "A: the attribute-guided augmenter learns its policy")
-    adp: bool = option(True, "B: L_attr supervises the attribute heads")
-    amcl: bool = option(True, "C: L_amcl against the momentum model")
-    efc: bool = option(True, "D: re-cluster every few epochs (off: once, then fixed)")
-    fdcl: bool = option(True, "E: L_fdcl under EFC's pseudo-labels")
-    workers: int = option(0, "DataLoader workers (spawn)", minimum=0)
-    samples_per_epoch: int | None = option(
-        None, "a fresh random subset of this many training samples per epoch (default: all)",
-        minimum=1,
-    )  # fmt: skip
-    scene_targets: int | None = 4
-    mode_refit_epochs: int = option(
-        16, "passes of L_cls alone that fit the mode scorer after the last epoch (0: none)",
-        minimum=0,
-    )  # fmt: skip
-    mode_refit_batch_size: int = 512
-    fdcl_during_warmup: bool = option(
-        False, "FDCL from the first step (the paper: only after the first clustering)"
-    )
-    fdcl_view: str = option(
-        "online", "FDCL's second view: a second online pass (the paper) or the momentum key",
-        choices=("online", "key"),
-    )  # fmt: skip
-    efc_normalize: bool = option(False, "EFC clusters L2-normalised embeddings")
-    projection_dim: int | None = option(
-        None, "hidden width of a projection head before AMCL and FDCL (default: none)", minimum=1
-    )
-    bf16: bool = option(
-        False, "the loss terms under bfloat16 autocast (faster only on CPUs with AMX: measure)"
-    )
-    model: SAILConfig = field(default_factory=SAILConfig)
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
-        """The configuration `dataclasses.asdict` gave (e.g. a checkpoint's ``config``)."""
-        values = dict(values)
-        values["model"] = SAILConfig(**values["model"])
-        values["lambdas"], values["momentum"] = tuple(values["lambdas"]), tuple(values["momentum"])
-        return cls(**values)
 
 
 class Batch(NamedTuple):
@@ -427,69 +311,3 @@ def train(
         save_checkpoint(trainer, out)
         print(f"epoch {trainer.epoch}: " + "  ".join(f"{k} {v:.4f}" for k, v in means.items()))
     return trainer
-
-
-NUSCENES_MODES = 25  # K on nuScenes (paper); ETH/UCY takes SAILConfig's default, 20
-
-
-def build_parser(description: str) -> argparse.ArgumentParser:
-    """The training flags: the source's and `TrainConfig`'s, generated from their fields, the
-    model's K and D, and where the run goes."""
-    parser = argparse.ArgumentParser(description=description)
-    add_source_arguments(parser)
-    group = parser.add_argument_group("training")
-    add_fields(group, TrainConfig)
-    group.add_argument(
-        "--modes", type=int, default=None,
-        help=f"K (default {NUSCENES_MODES} on nuScenes, {SAILConfig.num_modes} on ETH/UCY)",
-    )  # fmt: skip
-    add_fields(group, SAILConfig, only=("dim",))
-    group.add_argument("--out", type=Path, default=Path("runs/sail"))
-    group.add_argument(
-        "--name", default=None, help="the run's name in reports (default: SAIL w/o <parts off>)"
-    )
-    group.add_argument("--resume", action="store_true")
-    return parser
-
-
-def model_config(args: argparse.Namespace, samples: AgentSamples) -> SAILConfig:
-    """The paper's model for the source (K = 25 on nuScenes, 20 on ETH/UCY), sized to the
-    samples' history and future."""
-    modes = args.modes or (NUSCENES_MODES if args.source == "nuscenes" else SAILConfig.num_modes)
-    return SAILConfig(
-        num_modes=modes,
-        history_steps=samples.history.shape[1],
-        future_steps=samples.future.shape[1],
-        dim=args.dim,
-    )
-
-
-def config_from_args(args: argparse.Namespace, samples: AgentSamples) -> TrainConfig:
-    """The run's `TrainConfig` from the flags of `build_parser`: the augmenter scaled to the
-    source's agents, the model to its samples."""
-    pedestrians = args.source == "eth_ucy"
-    return TrainConfig(
-        **field_values(TrainConfig, args),
-        max_simplify=0.2 if pedestrians else TrainConfig.max_simplify,
-        max_shift=0.3 if pedestrians else TrainConfig.max_shift,
-        model=model_config(args, samples),
-    )
-
-
-def run_training(args: argparse.Namespace) -> Trainer:
-    """Train on the flags of `build_parser`; writes ``run.json`` and the checkpoint to
-    ``args.out``."""
-    source = SourceConfig(**field_values(SourceConfig, args))
-    samples = load_samples(source, "train")
-    fde = None if args.baseline_fde is None else load_fde(args.baseline_fde, len(samples))
-    config = config_from_args(args, samples)
-    args.out.mkdir(parents=True, exist_ok=True)
-    # a record for people; evaluation reads the checkpoint's configuration
-    flags = {key: str(value) for key, value in vars(args).items() if value is not None}
-    (args.out / "run.json").write_text(json.dumps(flags, indent=2) + "\n")
-    data = prepare(samples, fde)
-    return train(config, data, args.out, args.resume, source=source, name=args.name)
-
-
-def main(argv: list[str] | None = None) -> None:
-    run_training(build_parser(__doc__.splitlines()[0]).parse_args(argv))

@@ -228,11 +228,12 @@ def _fdcl_from_similarity(
     other_focus = _focusing_weight(_other_view(focus_source), focusing)
 
     if denominator == "decoupled":
-        # N_i at sample level: both views of each negative sample count
-        negatives = ~(same_label | eye)[None, :, None, :].expand_as(logits)
-        masked, has_negatives = masked_logits(logits, negatives, dim=(2, 3))
-        negative_lse = torch.logsumexp(masked, dim=(2, 3))
-        negative_lse = negative_lse.masked_fill(~has_negatives.view(2, n), float("-inf"))  # (2, N)
+        # N_i at sample level, as a (N, N) bias that both views of each sample share: 0 on
+        # the negatives, -inf elsewhere, 0 in a row without any (its lse is masked below)
+        zeros = torch.zeros(n, n, dtype=logits.dtype, device=logits.device)
+        bias, has_negatives = masked_logits(zeros, ~(same_label | eye), dim=1)
+        negative_lse = torch.logsumexp(logits + bias[None, :, None, :], dim=(2, 3))
+        negative_lse = negative_lse.masked_fill(~has_negatives.view(1, n), float("-inf"))  # (2, N)
         other_log_denominator = torch.logaddexp(other_logit, negative_lse)  # (2, N)
     else:
         self_mask = torch.eye(2 * n, dtype=torch.bool, device=similarity.device).view(2, n, 2, n)

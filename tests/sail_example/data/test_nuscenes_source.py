@@ -18,8 +18,9 @@ from examples.sail.data.prepared import prepare
 from examples.sail.data.samples import to_frame
 from examples.sail.report.evaluate import evaluate_run
 from examples.sail.training.checkpoints import CHECKPOINT
-from examples.sail.training.trainer import TrainConfig, Trainer
-from examples.sail.training.trainer import main as train_main
+from examples.sail.training.cli import main as train_main
+from examples.sail.training.config import TrainConfig
+from examples.sail.training.trainer import Trainer
 
 TINY = {"scene_seconds": 10.0, "vehicles_per_scene": 6}
 

@@ -15,7 +15,8 @@ from examples.sail.data.scenes import SceneBatch, Scenes
 from examples.sail.model.errors import predict
 from examples.sail.model.losses import best_mode, task_loss
 from examples.sail.model.predictor import SAILConfig, SAILPredictor
-from examples.sail.training.trainer import PARTS, TrainConfig, Trainer
+from examples.sail.training.config import PARTS, TrainConfig
+from examples.sail.training.trainer import Trainer
 
 pytestmark = pytest.mark.slow
 

@@ -19,7 +19,8 @@ from examples.sail.data.prepared import prepare
 from examples.sail.model.errors import predict
 from examples.sail.model.predictor import SAILConfig
 from examples.sail.training.checkpoints import load_checkpoint, save_checkpoint
-from examples.sail.training.trainer import TrainConfig, Trainer
+from examples.sail.training.config import TrainConfig
+from examples.sail.training.trainer import Trainer
 
 pytestmark = pytest.mark.slow
 
@@ -136,7 +137,7 @@ def test_spawned_dataloader_workers_give_the_same_training(tmp_path: Path) -> No
 
 
 def test_the_command_line_sets_the_epoch_size_and_the_refit() -> None:
-    from examples.sail.training.trainer import build_parser, config_from_args
+    from examples.sail.training.cli import build_parser, config_from_args
 
     parser = build_parser("train")
     args = parser.parse_args(["--samples-per-epoch", "64", "--mode-refit-epochs", "0"])
@@ -152,7 +153,7 @@ def test_the_command_line_sets_the_epoch_size_and_the_refit() -> None:
 
 
 def test_the_command_line_sets_the_objective_options() -> None:
-    from examples.sail.training.trainer import build_parser, config_from_args
+    from examples.sail.training.cli import build_parser, config_from_args
 
     parser = build_parser("train")
     samples = type(
