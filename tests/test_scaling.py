@@ -6,18 +6,19 @@ from __future__ import annotations
 import math
 
 import torch
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from longtail_contrast._scaling import power_of_two_scale
 
 
-def literal_scale(peak: float) -> float:
+def literal_scale(peak: float, largest: int = 1023) -> float:
+    """The rule for a peak held in a dtype whose largest power of two is ``2^largest``."""
     if peak == 0 or not math.isfinite(peak):
         return 1.0
     mantissa, exponent = math.frexp(peak)
     assert 0.5 <= mantissa < 1
-    return 1.0 if abs(exponent - 1) <= 32 else 2.0**-exponent
+    return 1.0 if abs(exponent - 1) <= 32 else 2.0 ** min(-exponent, largest)
 
 
 EDGES = [0.0, 2.0**-33, 2.0**-32 * 0.99, 2.0**-32, 1.0, 2.0**32, 2.0**33 * 0.99, 2.0**33,
@@ -30,10 +31,21 @@ def test_the_edges_of_the_safe_range() -> None:
 
 
 @given(st.floats(min_value=0, max_value=3e38, allow_nan=False, allow_subnormal=False))
-def test_a_scaled_peak_lands_in_half_to_one_exactly(peak: float) -> None:
+@example(1.401298464324817e-45)  # the smallest float32 subnormal: 2^149 overflowed float32
+def test_a_scaled_float32_peak_lands_in_the_safe_range_exactly(peak: float) -> None:
     peak = float(torch.tensor(peak, dtype=torch.float32))  # a float32 peak, as read
-    scale = float(power_of_two_scale(torch.tensor([peak]))[0])
-    assert scale == literal_scale(peak)
-    if scale != 1.0:
-        scaled = torch.tensor([peak]) * scale  # in float32, exact: a power of two
-        assert 0.5 <= float(scaled[0]) < 1 and float(scaled[0]) / scale == peak
+    scale = power_of_two_scale(torch.tensor([peak]))
+    assert scale.dtype == torch.float32 and float(scale[0]) == literal_scale(peak, largest=127)
+    if float(scale[0]) != 1.0:
+        scaled = float((torch.tensor([peak]) * scale)[0])  # in float32, exact: a power of two
+        normal = peak >= torch.finfo(torch.float32).tiny
+        assert 0.5 <= scaled < 1 if normal else 2.0**-22 <= scaled < 1
+        assert scaled / float(scale[0]) == peak
+
+
+def test_a_row_of_subnormal_float32_entries_has_a_finite_direction() -> None:
+    """Its scale was 2^149, which overflows float32: the row became inf and NaN."""
+    from longtail_contrast.losses._unit import unit_vectors
+
+    rows = torch.tensor([[1.4e-45, 0.0], [3.0, 4.0]])
+    torch.testing.assert_close(unit_vectors(rows, dim=1), torch.tensor([[1.0, 0.0], [0.6, 0.8]]))

@@ -3,6 +3,8 @@ features of any finite magnitude."""
 
 from __future__ import annotations
 
+import math
+
 import torch
 from torch import Tensor
 
@@ -13,13 +15,19 @@ SAFE_EXPONENT = 32
 
 
 def power_of_two_scale(peak: Tensor) -> Tensor:
-    """Per element of ``peak`` (``|x|`` maxima, any shape): 1 where it is 0, non-finite or
-    ``2^-32 <= peak < 2^33`` (``floor(log2 peak)`` within ``±32``); else the power of two that
-    brings it into ``[0.5, 1)``.
+    """Per element of ``peak`` (``|x|`` maxima, any shape, in the dtype the values are scaled
+    in): 1 where it is 0, non-finite or ``2^-32 <= peak < 2^33`` (``floor(log2 peak)`` within
+    ``±32``); else the power of two that brings it into ``[0.5, 1)``, or, for a subnormal
+    peak, the largest power of two of the dtype (which brings any subnormal float32 peak to at
+    least ``2^-22``, inside the safe range).
 
     A power of two scales exactly, and what is computed from the scaled values (a direction, a
     clustering) does not depend on the scale.
     """
     _, exponent = torch.frexp(peak)  # peak = m 2^exponent, m in [0.5, 1)
     safe = (peak == 0) | ~torch.isfinite(peak) | ((exponent - 1).abs() <= SAFE_EXPONENT)
-    return torch.where(safe, 1.0, torch.ldexp(torch.ones_like(peak), -exponent))
+    # 2^-exponent overflows the dtype for a subnormal peak: the largest power of two instead
+    largest = math.floor(math.log2(torch.finfo(peak.dtype).max))  # 127 in float32
+    return torch.where(
+        safe, 1.0, torch.ldexp(torch.ones_like(peak), (-exponent).clamp(max=largest))
+    )

@@ -171,7 +171,7 @@ class Points:
 
 def _scale_for(peak: float) -> float:
     """The power of two that the points are multiplied by as read (`power_of_two_scale`)."""
-    return float(power_of_two_scale(torch.tensor(peak, dtype=torch.float64)))
+    return float(power_of_two_scale(torch.tensor(peak, dtype=torch.float32)))  # chunks: float32
 
 
 def assign(
