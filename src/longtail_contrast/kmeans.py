@@ -223,7 +223,8 @@ def assign(
         if not accumulate:
             continue
         # the sums run point by point in float64, so that they do not depend on the chunks or
-        # on how the points are sharded (up to the rounding of one float64 addition per rank)
+        # on how the points are sharded (up to the rounding of one float64 addition per rank
+        # and iteration: the later iterations add each rank's change to the running sums)
         if previous is None:
             sums.index_add_(0, nearest, wide[: chunk.shape[0]].copy_(chunk))
             counts += torch.bincount(nearest, minlength=k)
