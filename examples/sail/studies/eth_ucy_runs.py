@@ -48,6 +48,7 @@ from longtail_contrast.metrics import min_ade, min_fde
 
 from ..data.eth_ucy import FUTURE, OBSERVED, SCENES, EthUcySource, read_tracks
 from ..data.prepared import Prepared, prepare
+from ..flags import add_fields, field_values, option
 from ..model.baselines import constant_velocity
 from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
@@ -81,8 +82,11 @@ class Budget:
     study's budget.
     """
 
-    epochs: int = 8
-    samples_per_epoch: int | None = 2048
+    epochs: int = option(8, "epochs of the half-pass budget (without --converged)", minimum=1)
+    samples_per_epoch: int | None = option(
+        2048, "training windows per epoch of the half-pass budget, a fresh random subset",
+        minimum=1,
+    )  # fmt: skip
     warmup_epochs: int = 2
     recluster_every: int = 2
     val_samples: int = 2000
@@ -264,8 +268,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--scenes", nargs="+", default=list(SCENES), choices=SCENES)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--variants", nargs="+", default=list(TABLE8), choices=TRAINED)
-    parser.add_argument("--epochs", type=int, default=Budget.epochs)
-    parser.add_argument("--samples-per-epoch", type=int, default=Budget.samples_per_epoch)
+    add_fields(parser, Budget)
     parser.add_argument(
         "--converged",
         action="store_true",
@@ -280,11 +283,7 @@ def main(argv: list[str] | None = None) -> None:
         help="variant 0 of this seed ranks the pooled tails (plain_heldout) and is not compared",
     )
     args = parser.parse_args(argv)
-    budget = (
-        Budget.converged()
-        if args.converged
-        else Budget(epochs=args.epochs, samples_per_epoch=args.samples_per_epoch)
-    )
+    budget = Budget.converged() if args.converged else Budget(**field_values(Budget, args))
     if not args.report_only:
         run(args.root, args.out, args.scenes, args.seeds, budget, tuple(args.variants))
     if args.report is not None:

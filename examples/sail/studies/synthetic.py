@@ -33,6 +33,7 @@ from longtail_contrast.metrics import min_ade, min_fde
 from ..data.nuscenes_schema import ensure_database, prediction_tokens
 from ..data.prepared import Prepared, prepare
 from ..data.traffic_world import BEHAVIOURS, WorldOptions, sample_behaviour, simulate_world
+from ..flags import add_fields, field_values, option
 from ..model.baselines import constant_velocity
 from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
@@ -59,9 +60,9 @@ class SyntheticBudget:
     ``patience`` epochs. `converged` is the second study's budget.
     """
 
-    scene_seconds: float = 160.0
+    scene_seconds: float = option(160.0, "seconds of every generated scene")
     world_seed: int = 0
-    epochs: int = 8
+    epochs: int = option(8, "epochs of the demo's budget (without --converged)", minimum=1)
     samples_per_epoch: int | None = 4096
     warmup_epochs: int = 2
     recluster_every: int = 1
@@ -221,8 +222,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=Path("results/synthetic"))
     parser.add_argument("--variants", nargs="+", default=["0", "F"], choices=TRAINED)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--scene-seconds", type=float, default=SyntheticBudget.scene_seconds)
-    parser.add_argument("--epochs", type=int, default=SyntheticBudget.epochs)
+    add_fields(parser, SyntheticBudget)
     parser.add_argument(
         "--converged",
         action="store_true",
@@ -232,6 +232,6 @@ def main(argv: list[str] | None = None) -> None:
     budget = (
         replace(SyntheticBudget.converged(), scene_seconds=args.scene_seconds)
         if args.converged
-        else SyntheticBudget(scene_seconds=args.scene_seconds, epochs=args.epochs)
+        else SyntheticBudget(**field_values(SyntheticBudget, args))
     )
     run(args.dataroot, args.out, args.variants, args.seeds, budget)
