@@ -49,6 +49,7 @@ exclude_docs: |
   results/study_epochs.md
   results/study_headline.md
   results/predictor_accuracy.md
+  results/demo_figures.md
   performance/predictor_tables.md
   performance/predictor/*
   performance/overhead/*.md

@@ -4,6 +4,7 @@ figure on a results or performance page cannot drift from its source."""
 from __future__ import annotations
 
 import importlib.util
+import json
 import sys
 from pathlib import Path
 
@@ -165,3 +166,38 @@ def test_the_counts_quoted_on_the_results_pages_are_the_committed_runs() -> None
     )
     labels = torch.load(RESULTS / "synthetic" / "baselines.pt", weights_only=False)["labels"]
     assert len(labels) == 10947 and "(10,947 samples)" in study
+
+
+def _demo_figures() -> object:
+    spec = importlib.util.spec_from_file_location(
+        "demo_figures", DOCS / "scripts" / "demo_figures.py"
+    )
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def test_the_demo_figures_are_the_committed_demo_run() -> None:
+    """The Report and Model pages' figures of the demo are written from its committed tables,
+    and the plots on those pages are the ones that run drew."""
+    figures = _demo_figures()
+    assert (DOCS / "results" / "demo_figures.md").read_text() == figures.figures_markdown()
+    source = json.loads((RESULTS / "demo" / "source.json").read_text())
+    assert sorted(source["plots"]) == sorted(figures.PLOTS)
+    for name, expected in source["plots"].items():
+        assert figures.digest(DOCS / "images" / "sail" / name) == expected, name
+    for page, snippet in (("report", "report"), ("model", "scorer")):
+        text = (DOCS / "examples" / f"{page}.md").read_text()
+        assert f'--8<-- "docs/results/demo_figures.md:{snippet}"' in text, page
+
+
+def test_a_changed_demo_table_changes_the_figures(tmp_path: Path) -> None:
+    """The snippets follow the tables: another minFDE_1 gives another text."""
+    import shutil
+
+    figures = _demo_figures()
+    copy = tmp_path / "demo"
+    shutil.copytree(RESULTS / "demo", copy)
+    overall = copy / "demo" / "overall.csv"
+    overall.write_text(overall.read_text().replace("SAIL,minFDE_1,1,", "SAIL,minFDE_1,1,1"))
+    assert figures.figures_markdown(copy) != figures.figures_markdown()
