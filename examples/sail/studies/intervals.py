@@ -23,7 +23,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-__all__ = ["Change", "paired_change"]
+__all__ = ["Change", "paired_change", "paired_changes"]
 
 _CHUNK = 64  # bootstrap draws per batch: (64, S, |T|) indices at a time
 
@@ -73,9 +73,25 @@ def paired_change(
     Change
         ``percent`` = $\Delta$; ``low``, ``high`` = the percentile interval.
     """
-    seeds = sorted(set(ours) & set(plain))
-    if not seeds:
-        raise ValueError("ours and plain must share at least one seed")
+    changes = paired_changes(
+        {"": ours}, plain, subset, resamples=resamples, confidence=confidence, seed=seed
+    )
+    return changes[""]
+
+
+def paired_changes(
+    ours: Mapping[str, Mapping[int, Tensor]],
+    plain: Mapping[int, Tensor],
+    subset: Tensor,
+    *,
+    resamples: int = 2000,
+    confidence: float = 0.95,
+    seed: int = 0,
+) -> dict[str, Change]:
+    """`paired_change` of several variants against the same ``plain`` (variant → seed →
+    ``(W,)`` errors), each over the seeds it shares with ``plain``: the variants of the same
+    seeds share the bootstrap's draws, as separate calls with the same ``seed`` would draw
+    them, so that the draws are made and counted once."""
     if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
         raise ValueError(f"resamples must be an integer >= 1, got {resamples!r}")
     if not 0.0 < float(confidence) < 1.0:
@@ -85,34 +101,69 @@ def paired_change(
     windows = subset.nonzero().squeeze(1)
     if len(windows) == 0:
         raise ValueError("subset must hold at least one window")
-    pairs = []
+    groups: dict[tuple[int, ...], list[str]] = {}
+    for name, errors in ours.items():
+        seeds = tuple(sorted(set(errors) & set(plain)))
+        if not seeds:
+            raise ValueError("ours and plain must share at least one seed")
+        groups.setdefault(seeds, []).append(name)
+    changes = {}
+    for seeds, names in groups.items():
+        plain_t = _stacked(plain, seeds, subset, windows)  # (S, |T|)
+        if bool((plain_t.mean(dim=1) <= 0).any()):
+            raise ValueError("plain's mean error over the subset must be > 0 for every seed")
+        ours_t = torch.stack([_stacked(ours[name], seeds, subset, windows) for name in names])
+        draws = _resampled_changes(ours_t, plain_t, resamples, seed)  # (B, V)
+        tail = (1 - float(confidence)) / 2
+        levels = torch.tensor([tail, 1 - tail], dtype=draws.dtype)
+        bounds = torch.quantile(draws, levels, dim=0)  # (2, V)
+        means = _change(ours_t, plain_t).mean(dim=1)  # (V,)
+        for index, name in enumerate(names):
+            changes[name] = Change(
+                float(means[index]), float(bounds[0, index]), float(bounds[1, index])
+            )
+    return {name: changes[name] for name in ours}
+
+
+def _stacked(
+    errors: Mapping[int, Tensor], seeds: tuple[int, ...], subset: Tensor, windows: Tensor
+) -> Tensor:
+    """``(S, |T|)`` float64 errors of ``seeds`` on the subset's windows, checked."""
+    rows = []
     for s in seeds:
-        a, b = ours[s], plain[s]
-        if a.shape != subset.shape or b.shape != subset.shape:
+        if errors[s].shape != subset.shape:
             raise ValueError(
                 f"seed {s}: errors must be (W,) = {tuple(subset.shape)} like subset, got "
-                f"{tuple(a.shape)} and {tuple(b.shape)}"
+                f"{tuple(errors[s].shape)}"
             )
-        pairs.append((a.double()[windows], b.double()[windows]))
-    ours_t = torch.stack([a for a, _ in pairs])  # (S, |T|)
-    plain_t = torch.stack([b for _, b in pairs])
-    if not bool(torch.isfinite(ours_t).all() and torch.isfinite(plain_t).all()):
+        rows.append(errors[s].double()[windows])
+    stacked = torch.stack(rows)
+    if not bool(torch.isfinite(stacked).all()):
         raise ValueError("errors must be finite")
-    if bool((plain_t.mean(dim=1) <= 0).any()):
-        raise ValueError("plain's mean error over the subset must be > 0 for every seed")
+    return stacked
 
+
+def _resampled_changes(ours: Tensor, plain: Tensor, resamples: int, seed: int) -> Tensor:
+    r"""``(V, S, |T|)`` and ``(S, |T|)`` errors → ``(B, V)`` bootstrap draws of $\Delta$: per
+    draw, ``S`` seeds drawn with replacement and, for each, ``|T|`` windows drawn with
+    replacement, the same for every variant and for ``plain``."""
+    variants, count, size = ours.shape
+    # (|T|, (V + 1) S): plain's seeds, then each variant's
+    errors = torch.cat([plain, ours.reshape(variants * count, size)]).T
     generator = torch.Generator().manual_seed(seed)
-    count, size = len(seeds), len(windows)
     changes = []
     for start in range(0, resamples, _CHUNK):
         draws = min(_CHUNK, resamples - start)
         drawn_seeds = torch.randint(count, (draws, count), generator=generator)  # (b, S)
         drawn_windows = torch.randint(size, (draws, count, size), generator=generator)
-        rows = drawn_seeds.unsqueeze(-1).expand(-1, -1, size)
-        changes.append(
-            _change(ours_t[rows, drawn_windows], plain_t[rows, drawn_windows]).mean(dim=1)
-        )
-    changes = torch.cat(changes)  # (B,)
-    tail = (1 - float(confidence)) / 2
-    low, high = torch.quantile(changes, torch.tensor([tail, 1 - tail], dtype=changes.dtype))
-    return Change(float(_change(ours_t, plain_t).mean()), float(low), float(high))
+        # how often each window is drawn in each (draw, seed slot): the resampled sums of
+        # every model and seed are then one product, instead of a gather of |T| per model
+        slots = size * torch.arange(draws * count).view(draws, count, 1)
+        times = torch.bincount((drawn_windows + slots).flatten(), minlength=draws * count * size)
+        sums = times.view(draws * count, size).double() @ errors
+        sums = sums.view(draws, count, variants + 1, count)  # (b, slot, model, seed)
+        picked = drawn_seeds.view(draws, count, 1, 1).expand(-1, -1, variants + 1, 1)
+        means = sums.gather(3, picked).squeeze(3) / size  # (b, slot, model): the drawn seed's
+        relative = 100 * (means[..., 1:] - means[..., :1]) / means[..., :1]  # (b, S, V)
+        changes.append(relative.mean(dim=1))
+    return torch.cat(changes)

@@ -5,7 +5,7 @@
 One row per (dataset, variant, ranking, subset), with the columns of `COLUMNS`: the number of
 seeds and of windows, minADE and minFDE (best of K, metres, mean over seeds of the subset's
 mean) and the mean paired change of minFDE against variant 0 of the same seed with its 95 %
-two-level bootstrap interval (`intervals.paired_change`; variant 0's own rows read 0).
+two-level bootstrap interval (`intervals.paired_changes`; variant 0's own rows read 0).
 
 Rows of the controlled study (`synthetic_study`, ``--synthetic``) also rank by the world's
 own behaviour labels (``world``: one subset per rare behaviour, ``Rest`` the ordinary samples).
@@ -29,7 +29,7 @@ from longtail_contrast.attributes import tail_subsets
 
 from ..data.eth_ucy import SCENES
 from .curves import plot_curves
-from .intervals import paired_change
+from .intervals import Change, paired_changes
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .run_cache import last_epoch_kept
 from .selection import choose, selection_markdown, val_changes
@@ -90,26 +90,27 @@ def study_rows(
     ``(W,)`` bool mask of ``subsets``. A variant is compared over the seeds it shares with
     variant 0."""
     plain = errors.get("0", {})
+    compared = {variant: runs for variant, runs in errors.items() if set(runs) & set(plain)}
+    fde = {variant: {s: runs[s]["fde"] for s in runs} for variant, runs in compared.items()}
+    reference = fde.pop("0", {})  # its own rows read 0
+    changes: dict[tuple[str, str], dict[str, Change]] = {}
+    known: dict[bytes, dict[str, Change]] = {}  # a mask of another ranking (All) is computed once
+    for ranking, masks in subsets.items():
+        for subset, mask in masks.items():
+            key = mask.numpy().tobytes()
+            if key not in known and fde:
+                known[key] = paired_changes(fde, reference, mask, resamples=resamples)
+            changes[ranking, subset] = known.get(key, {})
     rows: list[dict[str, object]] = []
-    for variant, runs in errors.items():
+    for variant, runs in compared.items():
         seeds = sorted(set(runs) & set(plain))
-        if not seeds:
-            continue
         for ranking, masks in subsets.items():
             for subset, mask in masks.items():
                 means = {
                     metric: sum(float(runs[s][metric][mask].mean()) for s in seeds) / len(seeds)
                     for metric in ("ade", "fde")
                 }
-                if variant == "0":
-                    change = (0.0, 0.0, 0.0)
-                else:
-                    change = paired_change(
-                        {s: runs[s]["fde"] for s in seeds},
-                        {s: plain[s]["fde"] for s in seeds},
-                        mask,
-                        resamples=resamples,
-                    )
+                change = changes[ranking, subset].get(variant, (0.0, 0.0, 0.0))
                 row = {"dataset": dataset, "budget": budget, "variant": variant, "ranking": ranking,
                        "subset": subset, "n_seeds": len(seeds), "n_samples": int(mask.sum()),
                        "minADE": means["ade"], "minFDE": means["fde"]}  # fmt: skip

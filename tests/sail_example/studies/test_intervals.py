@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from examples.sail.studies.intervals import paired_change
+from examples.sail.studies.intervals import paired_change, paired_changes
 
 
 def errors(seeds: int, windows: int, seed: int = 0) -> dict[int, torch.Tensor]:
@@ -76,6 +76,20 @@ def test_the_same_seed_gives_the_same_interval_and_only_shared_seeds_count() -> 
     assert paired_change({s: ours[s] for s in range(3)}, plain, subset, resamples=300, seed=1) == (
         first
     )
+
+
+def test_several_variants_at_once_equal_one_call_each() -> None:
+    """Variants of the same seeds share the draws (and one of other seeds draws its own): each
+    result is bit for bit that of its own call, over several batches of draws."""
+    plain = errors(4, 70, seed=10)
+    variants = {"a": errors(4, 70, seed=11), "b": errors(4, 70, seed=12)}
+    variants["c"] = {s: e for s, e in errors(4, 70, seed=13).items() if s != 2}
+    subset = torch.arange(70) % 4 != 1
+    together = paired_changes(variants, plain, subset, resamples=150, seed=3)
+    assert list(together) == ["a", "b", "c"]
+    for name, ours in variants.items():
+        assert together[name] == paired_change(ours, plain, subset, resamples=150, seed=3), name
+    assert together["a"] != together["b"]
 
 
 @pytest.mark.parametrize(
