@@ -9,7 +9,7 @@ import torch
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from longtail_contrast._scaling import power_of_two_scale
+from longtail_contrast._scaling import all_safe, power_of_two_scale
 
 
 def literal_scale(peak: float, largest: int = 1023) -> float:
@@ -49,3 +49,14 @@ def test_a_row_of_subnormal_float32_entries_has_a_finite_direction() -> None:
 
     rows = torch.tensor([[1.4e-45, 0.0], [3.0, 4.0]])
     torch.testing.assert_close(unit_vectors(rows, dim=1), torch.tensor([[1.0, 0.0], [0.6, 0.8]]))
+
+
+@given(st.lists(st.sampled_from(EDGES) | st.floats(min_value=0, allow_nan=False), max_size=6))
+def test_all_safe_is_true_exactly_where_no_peak_needs_a_scale(peaks: list[float]) -> None:
+    """The cheap check says "nothing to scale" only where every literal scale is 1 and no
+    peak is 0 or non-finite (those take the full rule, whose scale is 1 as well)."""
+    tensor = torch.tensor(peaks, dtype=torch.float64)
+    plain = all(literal_scale(p) == 1.0 and p != 0 and math.isfinite(p) for p in peaks)
+    assert all_safe(tensor) is plain
+    if all_safe(tensor):
+        assert bool((power_of_two_scale(tensor) == 1).all())

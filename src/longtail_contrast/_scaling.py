@@ -12,6 +12,19 @@ from torch import Tensor
 # up to 2^60 such entries neither overflows (2^128) nor falls below the normal range (2^-126),
 # and stays above F.normalize's eps of 1e-12 at the low end.
 SAFE_EXPONENT = 32
+SAFE_LOW, SAFE_HIGH = 2.0**-SAFE_EXPONENT, 2.0 ** (SAFE_EXPONENT + 1)
+
+
+def all_safe(peak: Tensor) -> bool:
+    """Whether every element of ``peak`` (``|x|`` maxima) lies in ``[2^-32, 2^33)``, where
+    `power_of_two_scale` is 1: one reduction and one sync, cheaper than the scales when, as
+    almost always, nothing needs scaling. ``True`` for an empty ``peak``; ``False`` as soon
+    as one element is 0 or not finite (whose scale is 1 too: the caller then computes the
+    scales)."""
+    if peak.numel() == 0:
+        return True
+    low, high = torch.aminmax(peak)
+    return bool((low >= SAFE_LOW) & (high < SAFE_HIGH))
 
 
 def power_of_two_scale(peak: Tensor) -> Tensor:

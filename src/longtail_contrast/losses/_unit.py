@@ -5,7 +5,7 @@ from __future__ import annotations
 from torch import Tensor
 from torch.nn import functional as F
 
-from .._scaling import power_of_two_scale
+from .._scaling import all_safe, power_of_two_scale
 
 # Rows whose largest |entry| is in the safe range of `power_of_two_scale` are normalised as
 # they are (by F.normalize itself when every row is, so values, gradients and the graph are
@@ -34,8 +34,10 @@ def unit_vectors(x: Tensor, dim: int) -> Tensor:
     Tensor
         Like ``x``.
     """
-    scale = power_of_two_scale(x.detach().abs().amax(dim=dim, keepdim=True))
-    if bool((scale == 1).all()):
-        # no scaling node in the graph: the backward sums its gradients in the same order
-        return F.normalize(x, dim=dim)
-    return F.normalize(x * scale.to(x.dtype), dim=dim)
+    peak = x.detach().abs().amax(dim=dim, keepdim=True)
+    if not all_safe(peak):
+        scale = power_of_two_scale(peak)
+        if not bool((scale == 1).all()):
+            return F.normalize(x * scale.to(x.dtype), dim=dim)
+    # no scaling node in the graph: the backward sums its gradients in the same order
+    return F.normalize(x, dim=dim)
