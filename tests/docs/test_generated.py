@@ -58,14 +58,25 @@ def test_the_accuracy_tables_are_the_committed_runs() -> None:
     assert (DOCS / "results" / "predictor_accuracy.md").read_text() == expected
 
 
+def _study_command() -> list[str]:
+    """The arguments (after ``study``) of the study command that the study page gives, its
+    paths from the repository's root."""
+    import re
+    import shlex
+
+    page = (DOCS / "results" / "study.md").read_text().replace("\\\n", " ")
+    (command,) = re.findall(r"^python -m examples\.sail study (.+)$", page, re.M)
+    return [arg if arg.startswith("--") else str(ROOT / arg) for arg in shlex.split(command)]
+
+
 @pytest.mark.slow
 def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
-    """`study.csv`, its tables, the kept epochs and the validation choice, rebuilt from
-    ``results/`` (the plot is left out: a PNG is not byte-stable across matplotlib builds)."""
-    arguments = ["--eth-ucy", str(RESULTS / "eth_ucy_modes")]
-    arguments += ["--synthetic", str(RESULTS / "synthetic")]
-    arguments += ["--eth-ucy-converged", str(RESULTS / "eth_ucy_converged")]
-    study_main([*arguments, "--out", str(tmp_path)])
+    """`study.csv`, its tables, the kept epochs and the validation choice, rebuilt by the
+    study page's own command from ``results/`` (the plot is left out: a PNG is not byte-stable
+    across matplotlib builds)."""
+    arguments = _study_command()
+    assert arguments[-2:] == ["--out", str(DOCS / "results")]
+    study_main([*arguments[:-1], str(tmp_path)])
     names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
     for name in (*names, "study_selection.md"):
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name

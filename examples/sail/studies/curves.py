@@ -1,13 +1,14 @@
 """Validation curves of the cached runs: does a run stop improving before it stops?
 
 `plot_curves` draws the validation minFDE (best of 20, metres) of every cached run against its
-epoch, one panel per scene, one colour per variant, a thin line per seed and a marker at the
-epoch the run kept. The runs record their curve from the converged study on (`val_curve`);
-runs cached without one are left out.
+epoch, one panel per folder of runs (an ETH/UCY scene, the generated world), one colour per
+variant, a thin line per seed and a marker at the epoch the run kept. The runs record their
+curve from the converged study on (`val_curve`); runs cached without one are left out.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
@@ -16,32 +17,33 @@ __all__ = ["plot_curves", "validation_curves"]
 
 
 def validation_curves(
-    out: Path, scenes: list[str], variants: tuple[str, ...], seeds: list[int]
+    panels: Mapping[str, Path], variants: tuple[str, ...], seeds: list[int]
 ) -> dict[tuple[str, str, int], tuple[list[float], int]]:
-    """``(scene, variant, seed)`` → (validation minFDE per epoch, the kept epoch) of every
-    cached run that recorded its curve."""
+    """``(panel, variant, seed)`` → (validation minFDE per epoch, the kept epoch) of every run
+    cached as ``FOLDER/VARIANT-sSEED.pt`` (``panels``: title → folder) that recorded its
+    curve."""
     curves = {}
-    for scene in scenes:
+    for panel, folder in panels.items():
         for variant in variants:
             for seed in seeds:
-                path = out / scene / f"{variant}-s{seed}.pt"
+                path = folder / f"{variant}-s{seed}.pt"
                 if not path.exists():
                     continue
                 result = torch.load(path, weights_only=False)
                 if "val_curve" in result:
-                    curves[scene, variant, seed] = (list(result["val_curve"]), int(result["epoch"]))
+                    curves[panel, variant, seed] = (list(result["val_curve"]), int(result["epoch"]))
     return curves
 
 
 def plot_curves(
-    out: Path,
+    panels: Mapping[str, Path],
     path: Path,
-    scenes: list[str],
     variants: tuple[str, ...] = ("0", "F"),
     seeds: list[int] | None = None,
 ) -> Path | None:
-    """The figure (see the module docstring) at ``path``; ``None`` when no run has a curve."""
-    curves = validation_curves(out, scenes, variants, list(range(10)) if seeds is None else seeds)
+    """The figure (see the module docstring) at ``path``, a panel per title of ``panels``
+    (title → folder of runs) with a curve; ``None`` when no run has one."""
+    curves = validation_curves(panels, variants, list(range(10)) if seeds is None else seeds)
     if not curves:
         return None
     import matplotlib
@@ -49,7 +51,7 @@ def plot_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shown = [scene for scene in scenes if any(key[0] == scene for key in curves)]
+    shown = [panel for panel in panels if any(key[0] == panel for key in curves)]
     figure, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.2), squeeze=False)
     colours = dict(zip(variants, plt.rcParams["axes.prop_cycle"].by_key()["color"], strict=False))
     for axis, scene in zip(axes[0], shown, strict=True):

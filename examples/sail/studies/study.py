@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+from collections.abc import Iterable
 from pathlib import Path
 
 import torch
@@ -91,6 +92,8 @@ def study_rows(
     variant 0."""
     plain = errors.get("0", {})
     compared = {variant: runs for variant, runs in errors.items() if set(runs) & set(plain)}
+    if set(compared) <= {"0"}:
+        return []  # nothing is compared yet: no table of variant 0 alone
     fde = {variant: {s: runs[s]["fde"] for s in runs} for variant, runs in compared.items()}
     reference = fde.pop("0", {})  # its own rows read 0
     changes: dict[tuple[str, str], dict[str, Change]] = {}
@@ -321,23 +324,27 @@ def eth_ucy_rows(
     return study_rows("eth_ucy", errors, subsets, budget=budget)
 
 
+def scene_folders(out: Path, scenes: tuple[str, ...] = SCENES) -> dict[str, Path]:
+    """Scene → its folder of runs in an ETH/UCY cache ``out``."""
+    return {scene: out / scene for scene in scenes}
+
+
 def selected_epochs(
-    out: Path,
-    seeds: list[int],
-    scenes: tuple[str, ...] = SCENES,
-    variants: tuple[str, ...] = VARIANTS,
+    folders: Iterable[Path], seeds: list[int], variants: tuple[str, ...] = VARIANTS
 ) -> str:
     """A Markdown table of the epochs the validation kept, per variant: how often each epoch
-    was kept over the cached (scene, seed) runs, and the share of runs that kept the last."""
+    was kept over the runs cached as ``FOLDER/VARIANT-sSEED.pt``, and the share of runs that
+    kept the last."""
+    folders = list(folders)
     lines = [
         "| Variant | Runs | Kept epoch: runs | Kept the last epoch |",
         "| --- | --- | --- | --- |",
     ]
     for variant in variants:
         kept, last = [], 0
-        for scene in scenes:
+        for folder in folders:
             for seed in seeds:
-                path = out / scene / f"{variant}-s{seed}.pt"
+                path = folder / f"{variant}-s{seed}.pt"
                 if path.exists():
                     result = torch.load(path, weights_only=False)
                     kept.append(int(result["epoch"]))
@@ -408,14 +415,22 @@ def main(argv: list[str] | None = None) -> None:
         converged_world = args.synthetic_converged
         rows += synthetic_rows(converged_world, args.heldout_seed, args.seeds, budget=CONVERGED)
     seeds = [s for s in args.seeds if s != args.heldout_seed]
-    epochs = "### Half-pass budget\n\n" + selected_epochs(args.eth_ucy, seeds)
+    epochs = "### Half-pass budget\n\n" + selected_epochs(
+        scene_folders(args.eth_ucy).values(), seeds
+    )
+    panels: dict[str, Path] = {}
     if args.eth_ucy_converged is not None:
         converged = args.eth_ucy_converged
         rows += eth_ucy_rows(converged, args.heldout_seed, args.seeds, budget=CONVERGED)
-        epochs += "\n### Converged budget\n\n" + selected_epochs(converged, seeds)
-        curves = plot_curves(converged, args.out / "study_curves.png", list(SCENES), seeds=seeds)
-        if curves is not None:
-            print(f"wrote {curves}")
+        panels |= scene_folders(converged)
+        epochs += "\n### Converged budget\n\n" + selected_epochs(panels.values(), seeds)
+    if args.synthetic_converged is not None:
+        panels["generated world"] = args.synthetic_converged
+        world = selected_epochs([args.synthetic_converged], seeds)
+        epochs += "\n### Converged budget, generated world\n\n" + world
+    curves = plot_curves(panels, args.out / "study_curves.png", seeds=seeds)
+    if curves is not None:
+        print(f"wrote {curves}")
     for path in write_study(rows, args.out):
         print(f"wrote {path}")
     (args.out / "study_epochs.md").write_text(epochs)

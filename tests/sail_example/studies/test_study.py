@@ -51,20 +51,21 @@ def test_the_rows_are_the_pooled_means_and_paired_changes(tmp_path: Path) -> Non
 
 def test_converged_rows_carry_their_budget_and_the_curves_are_drawn(tmp_path: Path) -> None:
     from examples.sail.studies.curves import plot_curves, validation_curves
-    from examples.sail.studies.study import CONVERGED
+    from examples.sail.studies.study import CONVERGED, scene_folders
 
     fake_cache(tmp_path, bench.Budget.converged())
     rows = eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES, budget=CONVERGED)
     assert rows and {row["budget"] for row in rows} == {"converged"}
-    assert plot_curves(tmp_path, tmp_path / "curves.png", list(SCENES)) is None  # no curve yet
+    panels = scene_folders(tmp_path, SCENES)
+    assert plot_curves(panels, tmp_path / "curves.png") is None  # no curve yet
     for scene in SCENES:
         path = tmp_path / scene / "F-s0.pt"
         result = torch.load(path, weights_only=False)
         torch.save({**result, "val_curve": [0.5, 0.4, 0.45, 0.46], "epoch": 2}, path)
-    curves = validation_curves(tmp_path, list(SCENES), ("0", "F"), [0, 1])
+    curves = validation_curves(panels, ("0", "F"), [0, 1])
     assert set(curves) == {(scene, "F", 0) for scene in SCENES}
     assert curves["eth", "F", 0] == ([0.5, 0.4, 0.45, 0.46], 2)
-    drawn = plot_curves(tmp_path, tmp_path / "curves.png", list(SCENES))
+    drawn = plot_curves(panels, tmp_path / "curves.png")
     assert drawn is not None and drawn.stat().st_size > 1000
 
 
@@ -74,6 +75,16 @@ def test_a_variant_without_variant_0_of_its_seed_is_left_out(tmp_path: Path) -> 
         (tmp_path / scene / "0-s0.pt").unlink()
     rows = eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES)
     assert rows == []
+
+
+def test_variant_0_alone_gives_no_table(tmp_path: Path) -> None:
+    """A budget whose only runs are variant 0's (the generated world's first converged run)
+    compares nothing: no rows, rather than a table of the reference alone."""
+    fake_cache(tmp_path, bench.Budget())
+    assert eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES)
+    for scene in SCENES:
+        (tmp_path / scene / "F-s0.pt").unlink()
+    assert eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES) == []
 
 
 def val_cache(out: Path, changes: dict[str, tuple[float, float]]) -> None:
@@ -122,11 +133,11 @@ def test_without_a_qualifying_candidate_the_lowest_all_is_chosen() -> None:
 
 
 def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
-    from examples.sail.studies.study import selected_epochs
+    from examples.sail.studies.study import scene_folders, selected_epochs
 
     fake_cache(tmp_path, bench.Budget())
     for scene, epoch in (("eth", 3), ("hotel", 8)):
         path = tmp_path / scene / "F-s0.pt"
         save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
-    table = selected_epochs(tmp_path, [0], SCENES, ("F",))
+    table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("F",))
     assert "| F | 2 | 3: 1, 8: 1 | 50 % |" in table
