@@ -21,15 +21,20 @@ ROOT = Path(__file__).resolve().parents[2]
 RESULTS, DOCS = ROOT / "results", ROOT / "docs"
 
 
+def _script(path: Path) -> object:
+    """The script at ``path`` as a module."""
+    spec = importlib.util.spec_from_file_location(path.stem, path)
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
 def _benchmark_script(name: str) -> object:
     """``benchmarks/NAME.py`` as a module (its folder on the path, for ``_timing``)."""
     folder = str(ROOT / "benchmarks")
     if folder not in sys.path:
         sys.path.insert(0, folder)
-    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module
+    return _script(ROOT / "benchmarks" / f"{name}.py")
 
 
 def _predictor_tables() -> object:
@@ -180,12 +185,7 @@ def test_the_counts_quoted_on_the_results_pages_are_the_committed_runs() -> None
 
 
 def _demo_figures() -> object:
-    spec = importlib.util.spec_from_file_location(
-        "demo_figures", DOCS / "scripts" / "demo_figures.py"
-    )
-    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
-    return module
+    return _script(DOCS / "scripts" / "demo_figures.py")
 
 
 def test_the_demo_figures_are_the_committed_demo_run() -> None:
