@@ -118,6 +118,7 @@ def test_the_install_page_lists_every_extra_of_the_project() -> None:
 def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     """The budgets the study and results pages describe in words are the ones the runs use."""
     from examples.sail.studies.eth_ucy_runs import Budget
+    from examples.sail.studies.synthetic import SyntheticBudget
 
     half, converged = Budget(), Budget.converged()
     study = (DOCS / "results" / "study.md").read_text()
@@ -132,6 +133,10 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     )
     assert converged.samples_per_epoch is None and "one whole pass" in study
     assert (converged.warmup_epochs, converged.recluster_every) == (2, 1)  # 24·10/120, 24·5/120
+    world = SyntheticBudget.converged()
+    assert (world.epochs, world.warmup_epochs, world.recluster_every) == (48, 4, 2)
+    assert (world.min_epochs, world.patience) == (converged.min_epochs, converged.patience)
+    assert "at most 48 passes (warm-up 4, re-clustering every 2)" in " ".join(study.split())
 
 
 def test_the_readme_quotes_the_study_headline() -> None:

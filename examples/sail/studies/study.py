@@ -332,26 +332,29 @@ def scene_folders(out: Path, scenes: tuple[str, ...] = SCENES) -> dict[str, Path
 def selected_epochs(
     folders: Iterable[Path], seeds: list[int], variants: tuple[str, ...] = VARIANTS
 ) -> str:
-    """A Markdown table of the epochs the validation kept, per variant: how often each epoch
-    was kept over the runs cached as ``FOLDER/VARIANT-sSEED.pt``, and the share of runs that
-    kept the last."""
+    """A Markdown table of the epochs the validation kept, per variant: the runs' cap (their
+    budget's epochs), how often each epoch was kept over the runs cached as
+    ``FOLDER/VARIANT-sSEED.pt``, and the share of runs that kept the last."""
     folders = list(folders)
     lines = [
-        "| Variant | Runs | Kept epoch: runs | Kept the last epoch |",
-        "| --- | --- | --- | --- |",
+        "| Variant | Runs | Cap | Kept epoch: runs | Kept the last epoch |",
+        "| --- | --- | --- | --- | --- |",
     ]
     for variant in variants:
-        kept, last = [], 0
+        kept, caps, last = [], set(), 0
         for folder in folders:
             for seed in seeds:
                 path = folder / f"{variant}-s{seed}.pt"
                 if path.exists():
                     result = torch.load(path, weights_only=False)
                     kept.append(int(result["epoch"]))
+                    caps.add(int(result["budget"]["epochs"]))
                     last += last_epoch_kept(result)
         if kept:
             counts = ", ".join(f"{e}: {kept.count(e)}" for e in sorted(set(kept)))
-            lines.append(f"| {variant} | {len(kept)} | {counts} | {100 * last / len(kept):.0f} % |")
+            cap = ", ".join(str(c) for c in sorted(caps))
+            share = f"{100 * last / len(kept):.0f} %"
+            lines.append(f"| {variant} | {len(kept)} | {cap} | {counts} | {share} |")
     return "\n".join(lines) + "\n"
 
 

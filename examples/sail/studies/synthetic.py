@@ -72,10 +72,12 @@ class SyntheticBudget:
 
     @classmethod
     def converged(
-        cls, max_epochs: int = 24, min_epochs: int = 5, patience: int = 3
+        cls, max_epochs: int = 48, min_epochs: int = 5, patience: int = 3
     ) -> SyntheticBudget:
         """Epochs of one pass each, stopped on a validation world of seed 1 (see the class);
-        the warm-up, re-clustering and momentum are the paper's fractions of the cap."""
+        the warm-up, re-clustering and momentum are the paper's fractions of the cap. The
+        cap is twice ETH/UCY's: at 24 passes the world's first run still improved at the
+        last one."""
         return cls(
             epochs=max_epochs,
             samples_per_epoch=None,

@@ -140,4 +140,4 @@ def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
         path = tmp_path / scene / "F-s0.pt"
         save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
     table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("F",))
-    assert "| F | 2 | 3: 1, 8: 1 | 50 % |" in table
+    assert "| F | 2 | 8 | 3: 1, 8: 1 | 50 % |" in table
