@@ -29,6 +29,10 @@ benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1
 benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
 .venv/bin/python -m examples.sail synthetic-study --converged --out results/synthetic_converged \
     --variants 0 F --seeds 0 1 2 3 4 5
+# the options on two seeds, for the validation choice; then the Table 8 ablation on the world
+benchmark --out results/eth_ucy_converged --converged --variants Fp Fk --seeds 0 1
+.venv/bin/python -m examples.sail synthetic-study --converged --out results/synthetic_converged \
+    --variants A B C D E --seeds 0 1 2
 
 .venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
     --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \

@@ -83,7 +83,7 @@ def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     assert arguments[-2:] == ["--out", str(DOCS / "results")]
     study_main([*arguments[:-1], str(tmp_path)])
     names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
-    for name in (*names, "study_selection.md"):
+    for name in (*names, "study_selection.md", "study_ablation.csv", "study_ablation.md"):
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
 
 
@@ -137,6 +137,8 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     assert (world.epochs, world.warmup_epochs, world.recluster_every) == (48, 4, 2)
     assert (world.min_epochs, world.patience) == (converged.min_epochs, converged.patience)
     assert "at most 48 passes (warm-up 4, re-clustering every 2)" in " ".join(study.split())
+    script = (ROOT / "scripts" / "study.sh").read_text()
+    assert "--variants A B C D E --seeds 0 1 2\n" in script and "3 seeds each" in study
 
 
 def test_the_readme_quotes_the_study_headline() -> None:

@@ -41,6 +41,9 @@ __all__ = [
     "headline_markdown",
     "study_markdown",
     "study_rows",
+    "synthetic_errors",
+    "synthetic_subsets",
+    "write_csv",
     "write_study",
 ]
 
@@ -84,25 +87,26 @@ def study_rows(
     subsets: dict[str, dict[str, Tensor]],
     *,
     budget: str = HALF_PASS,
+    reference: str = "0",
     resamples: int = 2000,
 ) -> list[dict[str, object]]:
     """The rows of one dataset at one ``budget`` (`HALF_PASS` or `CONVERGED`): every variant
-    of ``errors`` (``"0"`` among them, the reference) under every ranking → subset →
-    ``(W,)`` bool mask of ``subsets``. A variant is compared over the seeds it shares with
-    variant 0."""
-    plain = errors.get("0", {})
+    of ``errors`` (``reference`` among them, variant 0 unless told) under every ranking →
+    subset → ``(W,)`` bool mask of ``subsets``. A variant is compared over the seeds it shares
+    with the reference."""
+    plain = errors.get(reference, {})
     compared = {variant: runs for variant, runs in errors.items() if set(runs) & set(plain)}
-    if set(compared) <= {"0"}:
-        return []  # nothing is compared yet: no table of variant 0 alone
+    if set(compared) <= {reference}:
+        return []  # nothing is compared yet: no table of the reference alone
     fde = {variant: {s: runs[s]["fde"] for s in runs} for variant, runs in compared.items()}
-    reference = fde.pop("0", {})  # its own rows read 0
+    reference_fde = fde.pop(reference, {})  # its own rows read 0
     changes: dict[tuple[str, str], dict[str, Change]] = {}
     known: dict[bytes, dict[str, Change]] = {}  # a mask of another ranking (All) is computed once
     for ranking, masks in subsets.items():
         for subset, mask in masks.items():
             key = mask.numpy().tobytes()
             if key not in known and fde:
-                known[key] = paired_changes(fde, reference, mask, resamples=resamples)
+                known[key] = paired_changes(fde, reference_fde, mask, resamples=resamples)
             changes[ranking, subset] = known.get(key, {})
     rows: list[dict[str, object]] = []
     for variant, runs in compared.items():
@@ -288,16 +292,23 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
     return path
 
 
+def write_csv(
+    rows: list[dict[str, object]], path: Path, columns: tuple[str, ...] = COLUMNS
+) -> None:
+    """``rows`` as a CSV file of ``columns``, floats to 4 decimals."""
+    with open(path, "w", newline="") as file:
+        writer = csv.DictWriter(file, fieldnames=columns)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: f"{v:.4f}" if isinstance(v, float) else v for k, v in row.items()})
+
+
 def write_study(rows: list[dict[str, object]], folder: Path) -> list[Path]:
     """``study.csv``, ``study_tables.md``, ``study_headline.md`` and ``study.png`` in
     ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     table = folder / "study.csv"
-    with open(table, "w", newline="") as file:
-        writer = csv.DictWriter(file, fieldnames=COLUMNS)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: f"{v:.4f}" if isinstance(v, float) else v for k, v in row.items()})
+    write_csv(rows, table)
     tables = folder / "study_tables.md"
     tables.write_text(study_markdown(rows))
     headline = folder / "study_headline.md"
@@ -358,24 +369,28 @@ def selected_epochs(
     return "\n".join(lines) + "\n"
 
 
-def synthetic_rows(
-    out: Path, heldout_seed: int, seeds: list[int], budget: str = HALF_PASS
-) -> list[dict[str, object]]:
-    """The rows of the controlled study's cache ``out`` (`synthetic_study`): rankings
-    ``world`` (the world's behaviour labels), ``cv`` and ``plain_heldout``, over ``seeds``
-    but ``heldout_seed``."""
-    from .synthetic import label_subsets
-
-    if not (out / "baselines.pt").exists():
-        return []
-    baselines = torch.load(out / "baselines.pt", weights_only=False)
+def synthetic_errors(
+    out: Path, heldout_seed: int, seeds: list[int], variants: tuple[str, ...] = VARIANTS
+) -> Errors:
+    """Variant → seed → ``{"ade", "fde"}`` test errors of the controlled study's cache
+    ``out`` (`synthetic_study`), over ``seeds`` but ``heldout_seed``."""
     errors: Errors = {}
-    for variant in VARIANTS:
+    for variant in variants:
         for seed in seeds:
             path = out / f"{variant}-s{seed}.pt"
             if seed != heldout_seed and path.exists():
                 result = torch.load(path, weights_only=False)
                 errors.setdefault(variant, {})[seed] = {m: result[m] for m in ("ade", "fde")}
+    return errors
+
+
+def synthetic_subsets(out: Path, heldout_seed: int) -> dict[str, dict[str, Tensor]]:
+    """Ranking → subset → ``(W,)`` mask of the controlled study's test samples: ``world``
+    (the world's behaviour labels), ``cv`` and, once its run is cached, ``plain_heldout``
+    (variant 0 of ``heldout_seed``). ``OUT/baselines.pt`` must exist."""
+    from .synthetic import label_subsets
+
+    baselines = torch.load(out / "baselines.pt", weights_only=False)
     subsets = {
         "world": label_subsets(baselines["labels"]),
         "cv": tail_subsets(baselines["cv1"][1], PERCENTS),
@@ -384,7 +399,18 @@ def synthetic_rows(
     if heldout.exists():
         plain = torch.load(heldout, weights_only=False)["fde"]
         subsets["plain_heldout"] = tail_subsets(plain, PERCENTS)
-    return study_rows("synthetic", errors, subsets, budget=budget)
+    return subsets
+
+
+def synthetic_rows(
+    out: Path, heldout_seed: int, seeds: list[int], budget: str = HALF_PASS
+) -> list[dict[str, object]]:
+    """The rows of the controlled study's cache ``out`` (`synthetic_errors`) under the
+    rankings of `synthetic_subsets`."""
+    if not (out / "baselines.pt").exists():
+        return []
+    errors = synthetic_errors(out, heldout_seed, seeds)
+    return study_rows("synthetic", errors, synthetic_subsets(out, heldout_seed), budget=budget)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -428,6 +454,11 @@ def main(argv: list[str] | None = None) -> None:
         panels |= scene_folders(converged)
         epochs += "\n### Converged budget\n\n" + selected_epochs(panels.values(), seeds)
     if args.synthetic_converged is not None:
+        from .ablation import ablation_rows, write_ablation  # it builds on this module
+
+        ablation = ablation_rows(args.synthetic_converged, args.heldout_seed, args.seeds)
+        for path in write_ablation(ablation, args.out):
+            print(f"wrote {path}")
         panels["generated world"] = args.synthetic_converged
         world = selected_epochs([args.synthetic_converged], seeds)
         epochs += "\n### Converged budget, generated world\n\n" + world

@@ -1,0 +1,108 @@
+"""Which part moves the tail: the paper's Table 8 rows A–E against full SAIL, `F`.
+
+``python -m examples.sail study ... --synthetic-converged results/synthetic_converged`` writes
+``study_ablation.csv`` and ``study_ablation.md`` beside the study's other tables.
+
+Each of A–E is `F` with one part removed, with the paper's own fallbacks (`variants.SETTINGS`):
+A draws one augmentation at random from the same pool instead of the attribute-guided policy,
+B drops the attribute loss, C drops AMCL, D clusters once after the warm-up and keeps those
+pseudo-labels, E drops FDCL. They run on the generated world at its converged budget, where the
+rare behaviours are labelled by construction, and each is compared with `F` of the same seed:
+the change of minFDE paired per sample with the two-level bootstrap
+(`intervals.paired_changes`). A positive change means that the removed part lowered the error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .study import (
+    COLUMNS,
+    CONVERGED,
+    study_rows,
+    synthetic_errors,
+    synthetic_subsets,
+    write_csv,
+)
+
+__all__ = ["ABLATED", "PARTS", "ablation_markdown", "ablation_rows", "write_ablation"]
+
+PARTS = {
+    "A": "AGTA (a random augmentation instead)",
+    "B": "ADP's attribute loss",
+    "C": "AMCL",
+    "D": "EFC (clusters fixed after the warm-up)",
+    "E": "FDCL",
+}
+ABLATED = tuple(PARTS)
+REFERENCE = "F"
+
+
+def ablation_rows(
+    out: Path, heldout_seed: int, seeds: list[int], *, resamples: int = 2000
+) -> list[dict[str, object]]:
+    """The rows of every cached ablation of the generated world's converged cache ``out``,
+    `study.COLUMNS` and ``reference`` (`F`): each of A–E under every ranking of
+    `study.synthetic_subsets`, over the seeds it shares with `F` (none without them)."""
+    if not (out / "baselines.pt").exists():
+        return []
+    errors = synthetic_errors(out, heldout_seed, seeds, (REFERENCE, *ABLATED))
+    subsets = synthetic_subsets(out, heldout_seed)
+    rows = study_rows(
+        "synthetic", errors, subsets, budget=CONVERGED, reference=REFERENCE, resamples=resamples
+    )
+    return [row | {"reference": REFERENCE} for row in rows]
+
+
+def ablation_columns(rows: list[dict[str, object]]) -> list[tuple[str, str]]:
+    """The table's ``(ranking, subset)`` columns: each labelled behaviour, the Top 1 % by
+    constant velocity's error, and All."""
+    behaviours = [
+        ("world", str(r["subset"]))
+        for r in rows
+        if r["ranking"] == "world" and r["subset"] not in ("Rest", "All")
+    ]
+    return [*dict.fromkeys(behaviours), ("cv", "Top 1%"), ("world", "All")]
+
+
+def ablation_markdown(rows: list[dict[str, object]]) -> str:
+    """One table: `F`'s minFDE (m) on each column of `ablation_columns`, then a row per
+    ablation with its change against `F` (%) and the 95 % interval, in bold where the interval
+    lies entirely above 0 (the removed part lowered the error)."""
+    if not rows:
+        return "No ablation run is cached yet.\n"
+    columns = ablation_columns(rows)
+    cell = {(r["variant"], r["ranking"], r["subset"]): r for r in rows}
+    names = [
+        f"{subset} ({cell[REFERENCE, ranking, subset]['n_samples']})"
+        if ranking == "world"
+        else f"{subset} by `{ranking}` ({cell[REFERENCE, ranking, subset]['n_samples']})"
+        for ranking, subset in columns
+    ]
+    reference = [f"{float(cell[REFERENCE, r, s]['minFDE']):.3f} m" for r, s in columns]
+    first = columns[0]
+    lines = [
+        "| Variant | Removed | Seeds | " + " | ".join(names) + " |",
+        "| --- | --- | --- | " + " | ".join("---" for _ in columns) + " |",
+        f"| `{REFERENCE}` | nothing | {cell[REFERENCE, first[0], first[1]]['n_seeds']} | "
+        + " | ".join(reference)
+        + " |",
+    ]
+    for variant in dict.fromkeys(r["variant"] for r in rows if r["variant"] != REFERENCE):
+        texts = []
+        for ranking, subset in columns:
+            v = cell[variant, ranking, subset]
+            figure = f"{v['change_pct']:+.1f} % [{v['ci_low_pct']:+.1f}, {v['ci_high_pct']:+.1f}]"
+            texts.append(f"**{figure}**" if float(v["ci_low_pct"]) > 0 else figure)
+        seeds = cell[variant, first[0], first[1]]["n_seeds"]
+        lines.append(f"| `{variant}` | {PARTS[variant]} | {seeds} | " + " | ".join(texts) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_ablation(rows: list[dict[str, object]], folder: Path) -> list[Path]:
+    """``study_ablation.csv`` (`ablation_rows`) and ``study_ablation.md`` in ``folder``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    table, text = folder / "study_ablation.csv", folder / "study_ablation.md"
+    write_csv(rows, table, (*COLUMNS, "reference"))
+    text.write_text(ablation_markdown(rows))
+    return [table, text]
