@@ -83,3 +83,23 @@ def test_the_docs_flag_table_lists_every_training_flag_with_its_default() -> Non
                 assert float(value) == action.default, listed[0]
             else:
                 assert value == str(action.default), listed[0]
+
+
+def test_the_docs_layout_table_names_every_module_of_the_example() -> None:
+    """Each module of ``examples/sail`` is named in the Examples page's layout table, by its
+    path or, inside a folder's row, by its name (a module added later cannot go unlisted)."""
+    page = (ROOT / "docs" / "examples" / "index.md").read_text()
+    table = page[page.index("| Folder, module | Contents |") :].split("\n\n")[0]
+    package = ROOT / "examples" / "sail"
+    unlisted = []
+    for path in sorted(package.rglob("*.py")):
+        relative = path.relative_to(package)
+        if path.name == "__init__.py":
+            continue  # a package's marker, named by its folder
+        folder_row = re.search(rf"`{re.escape(relative.parent.as_posix())}/` \(([^)]*)\)", table)
+        named = f"`{relative.as_posix()}`" in table or (
+            folder_row is not None and f"`{path.stem}`" in folder_row.group(1)
+        )
+        if not named:
+            unlisted.append(relative.as_posix())
+    assert unlisted == []
