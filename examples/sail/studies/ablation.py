@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .forest import draw_forest
 from .study import (
     COLUMNS,
     CONVERGED,
@@ -25,7 +26,14 @@ from .study import (
     write_csv,
 )
 
-__all__ = ["ABLATED", "PARTS", "ablation_markdown", "ablation_rows", "write_ablation"]
+__all__ = [
+    "ABLATED",
+    "PARTS",
+    "ablation_markdown",
+    "ablation_rows",
+    "plot_ablation",
+    "write_ablation",
+]
 
 PARTS = {
     "A": "AGTA (a random augmentation instead)",
@@ -68,7 +76,8 @@ def ablation_columns(rows: list[dict[str, object]]) -> list[tuple[str, str]]:
 def ablation_markdown(rows: list[dict[str, object]]) -> str:
     """One table: `F`'s minFDE (m) on each column of `ablation_columns`, then a row per
     ablation with its change against `F` (%) and the 95 % interval, in bold where the interval
-    lies entirely above 0 (the removed part lowered the error)."""
+    lies entirely above 0 (the removed part lowered the error); below it `plot_ablation`'s
+    figure, ``study_ablation.png`` beside it."""
     if not rows:
         return "No ablation run is cached yet.\n"
     columns = ablation_columns(rows)
@@ -96,13 +105,43 @@ def ablation_markdown(rows: list[dict[str, object]]) -> str:
             texts.append(f"**{figure}**" if float(v["ci_low_pct"]) > 0 else figure)
         seeds = cell[variant, first[0], first[1]]["n_seeds"]
         lines.append(f"| `{variant}` | {PARTS[variant]} | {seeds} | " + " | ".join(texts) + " |")
+    lines += ["", "![The ablation's changes against F with their intervals](study_ablation.png)"]
     return "\n".join(lines) + "\n"
 
 
+def plot_ablation(rows: list[dict[str, object]], path: Path) -> Path:
+    """A forest plot of `ablation_markdown`'s table: one line per (column, ablation), its
+    change of minFDE against `F` with the 95 % interval."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cell = {(r["variant"], r["ranking"], r["subset"]): r for r in rows}
+    columns = [
+        (ranking, subset, subset if ranking == "world" else f"{subset} by {ranking}")
+        for ranking, subset in ablation_columns(rows)
+    ]
+    variants = [v for v in dict.fromkeys(r["variant"] for r in rows) if v != REFERENCE]
+    lines = len(columns) * len(variants) + len(columns) // 2
+    figure, axis = plt.subplots(figsize=(7.5, 0.32 * lines + 1.5))
+    draw_forest(axis, cell, columns, variants)
+    axis.set_title("The generated world, converged budget: one part of F removed", fontsize=10)
+    axis.set_xlabel("minFDE change against F (%), 95 % interval; positive: the part helps")
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return path
+
+
 def write_ablation(rows: list[dict[str, object]], folder: Path) -> list[Path]:
-    """``study_ablation.csv`` (`ablation_rows`) and ``study_ablation.md`` in ``folder``."""
+    """``study_ablation.csv`` (`ablation_rows`), ``study_ablation.md`` and, once an ablation
+    is cached, ``study_ablation.png`` in ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
     table, text = folder / "study_ablation.csv", folder / "study_ablation.md"
     write_csv(rows, table, (*COLUMNS, "reference"))
     text.write_text(ablation_markdown(rows))
-    return [table, text]
+    return (
+        [table, text, plot_ablation(rows, folder / "study_ablation.png")] if rows else [table, text]
+    )

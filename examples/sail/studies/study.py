@@ -30,6 +30,7 @@ from longtail_contrast.attributes import tail_subsets
 
 from ..data.eth_ucy import SCENES
 from .curves import plot_curves
+from .forest import draw_forest
 from .intervals import Change, paired_changes
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .run_cache import last_epoch_kept
@@ -254,36 +255,12 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
         squeeze=False,
         gridspec_kw={"height_ratios": heights},
     )
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for axis, ((dataset, budget), block) in zip(axes[:, 0], blocks.items(), strict=True):
-        columns = headline_columns(block)
         variants = [v for v in dict.fromkeys(r["variant"] for r in block) if v != "0"]
         cell = {(r["variant"], r["ranking"], r["subset"]): r for r in block}
-        labels, y = [], 0
-        for ranking, subset, name in columns:
-            for index, variant in enumerate(variants):
-                v = cell[variant, ranking, subset]
-                change = float(v["change_pct"])
-                error = [[change - float(v["ci_low_pct"])], [float(v["ci_high_pct"]) - change]]
-                axis.errorbar(
-                    [change],
-                    [y],
-                    xerr=error,
-                    fmt="o",
-                    capsize=3,
-                    color=colours[index % len(colours)],
-                    label=variant if subset == columns[0][1] and ranking == columns[0][0] else None,
-                )
-                labels.append(f"{name.replace('`', '')}  {variant}")
-                y -= 1
-            y -= 0.5
-        positions = [-(i + 0.5 * (i // len(variants))) for i in range(len(columns) * len(variants))]
-        axis.set_yticks(positions, labels, fontsize=8)
-        axis.axvline(0.0, color="grey", linewidth=0.8)
+        draw_forest(axis, cell, headline_columns(block), variants)
         axis.axvline(-10.0, color="grey", linewidth=0.8, linestyle=":")
         axis.set_title(f"{DATASET_NAMES[dataset]}, {budget.replace('_', ' ')} budget", fontsize=10)
-        axis.grid(axis="x", alpha=0.3)
-        axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="variant")
     axes[-1, 0].set_xlabel("minFDE change against variant 0 (%), 95 % interval; dotted: −10 %")
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -79,7 +79,11 @@ def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -
     with open(written[0], newline="") as file:
         saved = list(csv.DictReader(file))
     assert len(saved) == len(rows) and saved[0]["reference"] == "F"
-    assert written[1].read_text() == table
+    assert written[1].read_text() == table and table.endswith("](study_ablation.png)\n")
+    assert [p.name for p in written] == [
+        "study_ablation.csv", "study_ablation.md", "study_ablation.png"
+    ]  # fmt: skip
+    assert written[2].stat().st_size > 0
 
 
 def test_without_runs_there_is_no_ablation_table(tmp_path: Path) -> None:
@@ -87,3 +91,5 @@ def test_without_runs_there_is_no_ablation_table(tmp_path: Path) -> None:
     fake_world(tmp_path, {"F": {0: torch.ones(len(LABELS))}})
     assert ablation_rows(tmp_path, heldout_seed=5, seeds=[0]) == []  # F alone
     assert ablation_markdown([]) == "No ablation run is cached yet.\n"
+    written = write_ablation([], tmp_path / "docs")
+    assert [p.name for p in written] == ["study_ablation.csv", "study_ablation.md"]  # no plot
