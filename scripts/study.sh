@@ -9,6 +9,12 @@ cd "$(dirname "$0")/.."
 root="$1"
 source scripts/_env.sh .venv dev,docs,nuscenes,lightning
 benchmark() { .venv/bin/python -m examples.sail benchmark --root "$root" "$@"; }
+world() { .venv/bin/python -m examples.sail synthetic-study --converged "$@"; }
+tables() {
+    .venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
+        --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
+        --synthetic-converged results/synthetic_converged --out docs/results
+}
 
 # ETH/UCY: 0, F (the objective's defaults), Fw and Fp (chosen on validation windows) on five
 # seeds, the option Fn on seed 0; variant 0 of seed 5 ranks the pooled tails
@@ -27,13 +33,15 @@ benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
 # then the generated world stopped on a validation world of its own
 benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1 2 3 4
 benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
-.venv/bin/python -m examples.sail synthetic-study --converged --out results/synthetic_converged \
-    --variants 0 F --seeds 0 1 2 3 4 5
-# the options on two seeds, for the validation choice; then the Table 8 ablation on the world
+world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4 5
+# the options on two seeds, for the validation choice; the chosen one (which the tables
+# print) on the other seeds and on the world, unless it is F; then the Table 8 ablation
 benchmark --out results/eth_ucy_converged --converged --variants Fp Fk --seeds 0 1
-.venv/bin/python -m examples.sail synthetic-study --converged --out results/synthetic_converged \
-    --variants A B C D E --seeds 0 1 2
+chosen=$(tables | sed -n 's/^Converged budget: chose //p')
+if [ -n "$chosen" ] && [ "$chosen" != F ]; then
+    benchmark --out results/eth_ucy_converged --converged --variants "$chosen" --seeds 2 3 4
+    world --out results/synthetic_converged --variants "$chosen" --seeds 0 1 2 3 4
+fi
+world --out results/synthetic_converged --variants A B C D E --seeds 0 1 2
 
-.venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
-    --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
-    --synthetic-converged results/synthetic_converged --out docs/results
+tables

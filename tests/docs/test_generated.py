@@ -74,6 +74,19 @@ def _study_command() -> list[str]:
     return [arg if arg.startswith("--") else str(ROOT / arg) for arg in shlex.split(command)]
 
 
+def test_the_study_script_rebuilds_the_tables_with_the_study_pages_command() -> None:
+    """scripts/study.sh's table rebuild is the command the study page gives (and the docs
+    test runs)."""
+    import re
+    import shlex
+
+    script = (ROOT / "scripts" / "study.sh").read_text().replace("\\\n", " ")
+    (command,) = re.findall(r"^ +\.venv/bin/python -m examples\.sail study (.+)$", script, re.M)
+    assert [str(ROOT / a) if not a.startswith("--") else a for a in shlex.split(command)] == (
+        _study_command()
+    )
+
+
 @pytest.mark.slow
 def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     """`study.csv`, its tables, the kept epochs and the validation choice, rebuilt by the
