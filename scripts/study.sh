@@ -33,7 +33,8 @@ benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
 # then the generated world stopped on a validation world of its own
 benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1 2 3 4
 benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
-world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4 5
+world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4
+world --out results/synthetic_converged --variants 0 --seeds 5
 # the options on two seeds, for the validation choice; the chosen one (which the tables
 # print) on the other seeds and on the world, unless it is F; then the Table 8 ablation
 benchmark --out results/eth_ucy_converged --converged --variants Fp Fk --seeds 0 1
