@@ -431,13 +431,13 @@ def main(argv: list[str] | None = None) -> None:
         panels |= scene_folders(converged)
         epochs += "\n### Converged budget\n\n" + selected_epochs(panels.values(), seeds)
     if args.synthetic_converged is not None:
-        from .ablation import ablation_rows, write_ablation  # it builds on this module
+        from .ablation import ABLATED, ablation_rows, write_ablation  # it builds on this module
 
         ablation = ablation_rows(args.synthetic_converged, args.heldout_seed, args.seeds)
         for path in write_ablation(ablation, args.out):
             print(f"wrote {path}")
         panels["generated world"] = args.synthetic_converged
-        world = selected_epochs([args.synthetic_converged], seeds)
+        world = selected_epochs([args.synthetic_converged], seeds, (*VARIANTS, *ABLATED))
         epochs += "\n### Converged budget, generated world\n\n" + world
     curves = plot_curves(panels, args.out / "study_curves.png", seeds=seeds)
     if curves is not None:
