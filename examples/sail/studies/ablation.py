@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .forest import draw_forest
+from .figures import draw_forest, pyplot, save_figure
 from .study import (
     COLUMNS,
     CONVERGED,
@@ -112,10 +112,7 @@ def ablation_markdown(rows: list[dict[str, object]]) -> str:
 def plot_ablation(rows: list[dict[str, object]], path: Path) -> Path:
     """A forest plot of `ablation_markdown`'s table: one line per (column, ablation), its
     change of minFDE against `F` with the 95 % interval."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     cell = {(r["variant"], r["ranking"], r["subset"]): r for r in rows}
     columns = [
@@ -128,11 +125,7 @@ def plot_ablation(rows: list[dict[str, object]], path: Path) -> Path:
     draw_forest(axis, cell, columns, variants)
     axis.set_title("The generated world, converged budget: one part of F removed", fontsize=10)
     axis.set_xlabel("minFDE change against F (%), 95 % interval; positive: the part helps")
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 def write_ablation(rows: list[dict[str, object]], folder: Path) -> list[Path]:

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import torch
 
+from .figures import pyplot, save_figure
+
 __all__ = ["plot_curves", "validation_curves"]
 
 
@@ -46,10 +48,7 @@ def plot_curves(
     curves = validation_curves(panels, variants, list(range(10)) if seeds is None else seeds)
     if not curves:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     shown = [panel for panel in panels if any(key[0] == panel for key in curves)]
     figure, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.2), squeeze=False)
@@ -71,8 +70,4 @@ def plot_curves(
         axis.grid(alpha=0.3)
     axes[0][0].set_ylabel("validation minFDE (m)")
     axes[0][0].legend(fontsize=8)
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)

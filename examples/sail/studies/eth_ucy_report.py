@@ -18,6 +18,7 @@ from torch import Tensor
 
 from longtail_contrast.metrics import long_tail_table
 
+from .figures import pyplot, save_figure
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
 from .variants import TRAINED
 
@@ -289,10 +290,7 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     """AVG minFDE per subset (ranked by constant velocity) per variant, and each trained
     variant's `paired_changes` against variant 0 per subset (mean, with the std over seeds
     as error bars)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
+    plt = pyplot()
 
     present = scenes_present(rows, scenes)
 
@@ -326,11 +324,7 @@ def plot_tails(rows: list[dict[str, object]], scenes: list[str], path: Path) -> 
     right.axhline(0.0, color="black", linewidth=0.8)
     right.set_ylabel("minFDE change vs variant 0, same seed (%)")
     right.set_title("Change against the plain predictor (below 0 is better)")
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path, dpi=110)
 
 
 def pooled_report(

@@ -30,7 +30,7 @@ from longtail_contrast.attributes import tail_subsets
 
 from ..data.eth_ucy import SCENES
 from .curves import plot_curves
-from .forest import draw_forest
+from .figures import draw_forest, pyplot, save_figure
 from .intervals import Change, paired_changes
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .run_cache import last_epoch_kept
@@ -238,10 +238,7 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
     """A forest plot of the headline (`headline_markdown`): one panel per (dataset, budget),
     one line per (column, variant), the change of minFDE against variant 0 with its 95 %
     interval, a line at 0 and one at the target's −10 %."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     blocks = headline_blocks(rows)
     heights = []
@@ -262,11 +259,7 @@ def plot_study(rows: list[dict[str, object]], path: Path) -> Path:
         axis.axvline(-10.0, color="grey", linewidth=0.8, linestyle=":")
         axis.set_title(f"{DATASET_NAMES[dataset]}, {budget.replace('_', ' ')} budget", fontsize=10)
     axes[-1, 0].set_xlabel("minFDE change against variant 0 (%), 95 % interval; dotted: −10 %")
-    figure.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    return save_figure(figure, path)
 
 
 def write_csv(

@@ -1,11 +1,32 @@
-"""One panel of a forest plot: a line per (column, variant), the change of minFDE with its
-95 % interval, shared by the study's headline plot and the ablation's."""
+"""What the studies' figures share: pyplot on the Agg canvas, a forest-plot panel (a line per
+(column, variant), the change of minFDE with its 95 % interval, for the study's headline and
+the ablation) and the PNG writer."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
-__all__ = ["draw_forest"]
+__all__ = ["draw_forest", "pyplot", "save_figure"]
+
+
+def pyplot() -> Any:
+    """``matplotlib.pyplot`` on the Agg backend (no display needed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(figure: Any, path: Path, *, dpi: int = 120) -> Path:
+    """Lay ``figure`` out, write it to ``path`` as a PNG (its folder created) and close it."""
+    figure.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.savefig(path, dpi=dpi)
+    pyplot().close(figure)
+    return path
 
 
 def draw_forest(
@@ -18,9 +39,7 @@ def draw_forest(
     grouped by column: ``cell`` maps ``(variant, ranking, subset)`` to a row of `study.COLUMNS`,
     ``columns`` are ``(ranking, subset, name)``; one colour per variant, in the legend, and a
     grey line at 0."""
-    import matplotlib.pyplot as plt
-
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = pyplot().rcParams["axes.prop_cycle"].by_key()["color"]
     labels, y = [], 0.0
     for ranking, subset, name in columns:
         for index, variant in enumerate(variants):
