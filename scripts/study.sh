@@ -29,18 +29,21 @@ benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
 .venv/bin/python -m examples.sail synthetic-study --out results/synthetic --variants 0 --seeds 5
 
 # the converged study: each run passes over its training windows until validation stops
-# improving (Budget.converged); 0 and F on every scene and seed first, then variant 0 of seed 5,
-# then the generated world stopped on a validation world of its own
+# improving (Budget.converged). ETH/UCY first, its runs being the short ones: 0 and F on every
+# scene and seed, so that the headline exists early, then variant 0 of seed 5 and the options on
+# two seeds for the validation choice, the chosen one (which the tables print) on the other
+# seeds unless it is F; then the generated world, stopped on a validation world of its own, with
+# the same variants, and the Table 8 ablation
 benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1 2 3 4
 benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
-world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4
-world --out results/synthetic_converged --variants 0 --seeds 5
-# the options on two seeds, for the validation choice; the chosen one (which the tables
-# print) on the other seeds and on the world, unless it is F; then the Table 8 ablation
 benchmark --out results/eth_ucy_converged --converged --variants Fp Fk --seeds 0 1
 chosen=$(tables | sed -n 's/^Converged budget: chose //p')
 if [ -n "$chosen" ] && [ "$chosen" != F ]; then
     benchmark --out results/eth_ucy_converged --converged --variants "$chosen" --seeds 2 3 4
+fi
+world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4
+world --out results/synthetic_converged --variants 0 --seeds 5
+if [ -n "$chosen" ] && [ "$chosen" != F ]; then
     world --out results/synthetic_converged --variants "$chosen" --seeds 0 1 2 3 4
 fi
 world --out results/synthetic_converged --variants A B C D E --seeds 0 1 2
