@@ -232,3 +232,26 @@ def test_a_changed_demo_table_changes_the_figures(tmp_path: Path) -> None:
     overall = copy / "demo" / "overall.csv"
     overall.write_text(overall.read_text().replace("SAIL,minFDE_1,1,", "SAIL,minFDE_1,1,1"))
     assert figures.figures_markdown(copy) != figures.figures_markdown()
+
+
+def test_the_study_pages_budget_comparison_quotes_study_csv() -> None:
+    """The converged section's minFDE of `0` and `F` at both budgets (Top 1 % by `cv`, and
+    All) are the cells of the committed study.csv, to the millimetre."""
+    import csv
+
+    with (DOCS / "results" / "study.csv").open() as file:
+        rows = list(csv.DictReader(file))
+
+    def metres(budget: str, variant: str, subset: str) -> str:
+        (row,) = [r for r in rows if (r["dataset"], r["budget"], r["variant"], r["ranking"],
+                  r["subset"]) == ("eth_ucy", budget, variant, "cv", subset)]  # fmt: skip
+        return f"{float(row['minFDE']):.3f} m"
+
+    page = " ".join((DOCS / "results" / "study.md").read_text().split())
+    plain_all = f"from {metres('half_pass', '0', 'All')} to {metres('converged', '0', 'All')}"
+    plain_tail = (
+        f"from {metres('half_pass', '0', 'Top 1%')} to {metres('converged', '0', 'Top 1%')}"
+    )
+    full_tail = f"({metres('half_pass', 'F', 'Top 1%')}, then {metres('converged', 'F', 'Top 1%')})"
+    for quoted in (plain_all, plain_tail, full_tail):
+        assert quoted in page, quoted
