@@ -40,7 +40,11 @@ SHARDED_SEEDING = (
     "tests/test_distributed.py::test_sharded_seeding_equals_one_process_bit_for_bit",
 )
 ATTRIBUTES = (
-    "tests/attributes/test_attributes.py",
+    "tests/attributes/test_prediction_error.py",
+    "tests/attributes/test_collision_risk.py",
+    "tests/attributes/test_state_complexity.py",
+    "tests/attributes/test_state_categories.py",
+    "tests/attributes/test_attributes_bad_input.py",
     "tests/attributes/test_tails.py",
     "tests/attributes/test_flat_attributes.py",
 )
