@@ -150,17 +150,22 @@ def study_markdown(rows: list[dict[str, object]]) -> str:
         sizes = ", ".join(
             f"{s} {next(r['n_samples'] for r in block if r['subset'] == s)}" for s in subsets
         )
+        notes = ""
+        if any(r["n_seeds"] == 1 for r in block if r["variant"] != "0"):
+            notes += (
+                " A one-seed interval holds the windows' sampling only, not the spread between"
+                " seeds."
+            )
+        if len({r["n_seeds"] for r in block}) > 1:
+            notes += (
+                " Each row's minFDE averages over its own seeds; its change is paired with"
+                " variant 0 on those seeds."
+            )
         lines += [
             f"### {dataset}, {budget.replace('_', ' ')} budget, ranking `{ranking}`",
             "",
             f"minFDE (m) and its change against variant 0 of the same seed (%, negative is "
-            f"better, 95 % paired bootstrap interval). Windows: {sizes}."
-            + (
-                " A one-seed interval holds the windows' sampling only, not the spread between "
-                "seeds."
-                if any(r["n_seeds"] == 1 for r in block if r["variant"] != "0")
-                else ""
-            ),
+            f"better, 95 % paired bootstrap interval). Windows: {sizes}.{notes}",
             "",
             "| Variant | Seeds | " + " | ".join(subsets) + " |",
             "| --- | --- | " + " | ".join("---" for _ in subsets) + " |",

@@ -141,3 +141,18 @@ def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
         save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
     table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("F",))
     assert "| F | 2 | 8 | 3: 1, 8: 1 | 50 % |" in table
+
+
+def test_the_tables_say_when_their_rows_average_over_different_seeds() -> None:
+    from examples.sail.studies.study import study_markdown
+
+    def row(variant: str, n_seeds: int) -> dict[str, object]:
+        return {"dataset": "eth_ucy", "budget": "converged", "ranking": "cv", "subset": "All",
+                "variant": variant, "n_seeds": n_seeds, "n_samples": 10, "minFDE": 1.0,
+                "change_pct": -1.0, "ci_low_pct": -2.0, "ci_high_pct": 0.0}  # fmt: skip
+
+    note = "Each row's minFDE averages over its own seeds"
+    assert note not in study_markdown([row("0", 5), row("F", 5)])
+    text = study_markdown([row("0", 5), row("F", 5), row("Fp", 2)])
+    assert note in text and "A one-seed interval" not in text
+    assert "A one-seed interval" in study_markdown([row("0", 5), row("Fn", 1)])
