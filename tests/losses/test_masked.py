@@ -31,3 +31,11 @@ def test_a_set_over_several_dimensions() -> None:
     assert has.shape == (2, 3, 1, 1) and has.view(-1).tolist() == [False, True, False] + [False] * 3
     assert masked[0, 1, 1, 2] == logits[0, 1, 1, 2]
     assert int(torch.isinf(masked[0, 1]).sum()) == 5 and bool((masked[0, 0] == 0).all())
+
+
+def test_the_logits_dtype_is_kept() -> None:
+    keep = torch.tensor([[True, False], [False, False]])
+    for dtype in (torch.float16, torch.bfloat16, torch.float32, torch.float64):
+        masked, _ = masked_logits(torch.ones(2, 2, dtype=dtype), keep, dim=1)
+        assert masked.dtype == dtype
+        assert masked.tolist() == [[1.0, -math.inf], [0.0, 0.0]]

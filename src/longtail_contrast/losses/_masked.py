@@ -4,6 +4,7 @@ FDCL's denominator over the negatives both need it."""
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor
 
 
@@ -27,4 +28,6 @@ def masked_logits(
         The dimensions that the set runs over.
     """
     has = keep.any(dim=dim, keepdim=True)
-    return logits.masked_fill(~keep & has, float("-inf")).masked_fill(~has, 0.0), has
+    # one select against a per-row fill: cheaper than two full-size masked fills
+    outside = torch.where(has, float("-inf"), 0.0).to(logits.dtype)
+    return torch.where(keep, logits, outside), has
