@@ -141,7 +141,7 @@ MUTATIONS = (
     Mutation("scaling bound 2^31", "_scaling.py", "SAFE_EXPONENT = 32", "SAFE_EXPONENT = 31",
              ("tests/test_scaling.py",)),
     Mutation("masked logits without the dummy row", "losses/_masked.py",
-             ".masked_fill(~has, 0.0), has", ", has",
+             'float("-inf"), 0.0)', 'float("-inf"), float("-inf"))',
              (*AMCL, *FDCL, "tests/losses/test_masked.py")),
     Mutation("mlp last layer not zeroed", "_layers.py", "    if zero_last:", "    if False:",
              ("tests/augment/test_augmenter.py",)),
