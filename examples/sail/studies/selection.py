@@ -3,9 +3,12 @@
 Every candidate (``F`` and its option variants, see `eth_ucy_benchmark`) is compared with
 variant 0 of the same seed on the pooled validation windows of the five scenes (each scene's
 fixed validation subset, predicted by that scene's model), whose tails constant velocity's FDE
-on them defines. The rule mirrors the study's target: among the candidates whose change of
-minFDE on All is at most ``max_all_pct``, the one with the lowest change on ``tail``; if none
-qualifies, the one with the lowest change on All. The test windows are never read.
+on them defines. All candidates are compared on the same seeds, those that every candidate with
+a run has: a candidate with more seeds than the others would otherwise be judged on other
+models, and its interval would be narrower for that alone. The rule mirrors the study's target:
+among the candidates whose change of minFDE on All is at most ``max_all_pct``, the one with the
+lowest change on ``tail``; if none qualifies, the one with the lowest change on All. The test
+windows are never read.
 """
 
 from __future__ import annotations
@@ -16,9 +19,9 @@ import torch
 from torch import Tensor
 
 from .intervals import Change
-from .pooled import pooled_changes
+from .pooled import pooled_changes, pooled_errors
 
-__all__ = ["choose", "selection_markdown", "val_changes", "val_ranking"]
+__all__ = ["choose", "selection_markdown", "shared_seeds", "val_changes", "val_ranking"]
 
 
 def val_ranking(out: Path, scenes: list[str]) -> Tensor | None:
@@ -34,18 +37,34 @@ def val_ranking(out: Path, scenes: list[str]) -> Tensor | None:
     return torch.cat(parts)
 
 
+def shared_seeds(
+    out: Path, scenes: list[str], candidates: list[str], seeds: list[int]
+) -> list[int]:
+    """The ``seeds`` on which variant 0 and every candidate that has any such run have
+    validation errors on every scene (empty where no seed is shared by all of them)."""
+    plain = {s for s in seeds if pooled_errors(out, scenes, "0", s, "val") is not None}
+    per_candidate = [
+        {s for s in plain if pooled_errors(out, scenes, variant, s, "val") is not None}
+        for variant in candidates
+    ]
+    present = [found for found in per_candidate if found]
+    return sorted(set.intersection(*present)) if present else []
+
+
 def val_changes(
     out: Path, scenes: list[str], candidates: list[str], seeds: list[int], *, resamples: int = 2000
 ) -> dict[str, dict[str, tuple[int, int, Change]]]:
     """Candidate → subset → ``(seeds, windows, change)`` against variant 0 on the pooled
-    validation windows (candidates without a comparable run are left out)."""
+    validation windows, every candidate on the `shared_seeds` (candidates without a
+    comparable run are left out; empty where no seed is shared)."""
     ranking = val_ranking(out, scenes)
-    if ranking is None:
+    shared = shared_seeds(out, scenes, candidates, seeds)
+    if ranking is None or not shared:
         return {}
     changes = {}
     for variant in candidates:
         table = pooled_changes(
-            out, scenes, variant, seeds, {"cv": ranking}, resamples=resamples, split="val"
+            out, scenes, variant, shared, {"cv": ranking}, resamples=resamples, split="val"
         )
         if table:
             changes[variant] = table["cv"]
@@ -72,13 +91,17 @@ def selection_markdown(
 ) -> str:
     """The candidates' validation changes as a Markdown table, the chosen one in bold."""
     if not changes:
-        return "No candidate has validation errors next to variant 0 of its seed yet.\n"
+        return (
+            "No seed has the validation errors of variant 0 and of every candidate with a "
+            "run yet.\n"
+        )
     subsets = list(next(iter(changes.values())))
     sizes = ", ".join(f"{s} {table[1]}" for s, table in next(iter(changes.values())).items())
     lines = [
         "minFDE change against variant 0 of the same seed on the pooled **validation** "
         "windows (%, negative is better; tails by constant velocity's FDE), with 95 % paired "
-        f"bootstrap intervals. Windows per subset: {sizes}. Chosen: the lowest {tail} change "
+        "bootstrap intervals, every candidate on the seeds that all of them have. "
+        f"Windows per subset: {sizes}. Chosen: the lowest {tail} change "
         "among those with All at most +2 %.",
         "",
         "| Candidate | Seeds | " + " | ".join(subsets) + " |",

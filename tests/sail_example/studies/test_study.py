@@ -13,7 +13,12 @@ from _eth_ucy_cache import fake_cache
 from examples.sail.studies import eth_ucy_runs as bench
 from examples.sail.studies.intervals import Change
 from examples.sail.studies.run_cache import save_result
-from examples.sail.studies.selection import choose, selection_markdown, val_changes
+from examples.sail.studies.selection import (
+    choose,
+    selection_markdown,
+    shared_seeds,
+    val_changes,
+)
 from examples.sail.studies.study import COLUMNS, eth_ucy_rows, write_study
 
 SCENES = ("eth", "hotel")
@@ -87,13 +92,13 @@ def test_variant_0_alone_gives_no_table(tmp_path: Path) -> None:
     assert eth_ucy_rows(tmp_path, heldout_seed=1, seeds=[0, 1], scenes=SCENES) == []
 
 
-def val_cache(out: Path, changes: dict[str, tuple[float, float]]) -> None:
-    """Val errors per variant: 100 windows per scene; a variant's ``(hard, easy)`` scale of
-    variant 0's errors on the hardest window (by cv) of each scene and on the others."""
+def val_cache(out: Path, changes: dict[str, tuple[float, float]], seed: int = 0) -> None:
+    """Val errors per variant of ``seed``: 100 windows per scene; a variant's ``(hard, easy)``
+    scale of variant 0's errors on the hardest window (by cv) of each scene and on the others."""
     budget = asdict(bench.Budget())
     for scene in SCENES:
         rank = torch.arange(100, dtype=torch.float64)
-        (out / scene).mkdir(parents=True)
+        (out / scene).mkdir(parents=True, exist_ok=True)
         baselines = {"cv1": (rank, rank), "cv20": (rank, rank), "val_cv1": (rank, rank)}
         torch.save(baselines, out / scene / "baselines.pt")
         plain = 1.0 + rank / 100
@@ -102,7 +107,7 @@ def val_cache(out: Path, changes: dict[str, tuple[float, float]]) -> None:
             fde[-1] = plain[-1] * hard
             val = {"ade": fde / 2, "fde": fde}
             result = {"ade": fde, "fde": fde, "val": val, "budget": budget}
-            save_result(result, out / scene / f"{variant}-s0.pt")
+            save_result(result, out / scene / f"{variant}-s{seed}.pt")
 
 
 def test_the_choice_reads_validation_only_and_respects_the_all_limit(tmp_path: Path) -> None:
@@ -120,6 +125,31 @@ def test_the_choice_reads_validation_only_and_respects_the_all_limit(tmp_path: P
         del result["val"]
         save_result(result, tmp_path / scene / "Fp-s0.pt")
     assert set(val_changes(tmp_path, list(SCENES), ["F", "Fp"], [0], resamples=100)) == {"F"}
+
+
+def test_every_candidate_is_compared_on_the_seeds_all_of_them_have(tmp_path: Path) -> None:
+    # F has seeds 0 and 1, Fp seed 0 only: F's seed 1 (a large gain) must not count
+    val_cache(tmp_path, {"F": (0.9, 1.0), "Fp": (0.8, 1.0)}, seed=0)
+    val_cache(tmp_path, {"F": (0.1, 1.0)}, seed=1)
+    assert shared_seeds(tmp_path, list(SCENES), ["F", "Fp", "Fw"], [0, 1]) == [0]
+    changes = val_changes(tmp_path, list(SCENES), ["F", "Fp", "Fw"], [0, 1], resamples=100)
+    assert {v: table["Top 1%"][0] for v, table in changes.items()} == {"F": 1, "Fp": 1}
+    assert changes["F"]["Top 1%"][2].percent == pytest.approx(-10.0)
+    assert choose(changes) == "Fp"
+    # once Fp has seed 1 as well, both are compared on seeds 0 and 1
+    val_cache(tmp_path, {"Fp": (0.8, 1.0)}, seed=1)
+    changes = val_changes(tmp_path, list(SCENES), ["F", "Fp"], [0, 1], resamples=100)
+    assert changes["F"]["Top 1%"][0] == 2
+    assert changes["F"]["Top 1%"][2].percent == pytest.approx(-50.0)
+    assert choose(changes) == "F"
+
+
+def test_candidates_without_a_shared_seed_give_no_choice(tmp_path: Path) -> None:
+    val_cache(tmp_path, {"F": (0.9, 1.0)}, seed=0)
+    val_cache(tmp_path, {"Fp": (0.8, 1.0)}, seed=1)
+    assert shared_seeds(tmp_path, list(SCENES), ["F", "Fp"], [0, 1]) == []
+    assert val_changes(tmp_path, list(SCENES), ["F", "Fp"], [0, 1], resamples=100) == {}
+    assert selection_markdown({}, "").startswith("No seed has")
 
 
 def test_without_a_qualifying_candidate_the_lowest_all_is_chosen() -> None:
