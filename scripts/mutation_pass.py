@@ -31,10 +31,22 @@ class Mutation:
 
 
 AMCL, FDCL = (
-    ("tests/losses/test_amcl.py", "tests/losses/test_queue.py"),
+    (
+        "tests/losses/test_amcl_oracle.py",
+        "tests/losses/test_amcl_negatives.py",
+        "tests/losses/test_amcl_properties.py",
+        "tests/losses/test_amcl_state.py",
+        "tests/losses/test_queue.py",
+    ),
     ("tests/losses/test_fdcl.py",),
 )
-EFC = ("tests/test_clustering.py", "tests/test_kmeans.py")
+EFC = (
+    "tests/clustering/test_efc_construction_and_update.py",
+    "tests/clustering/test_efc_labels.py",
+    "tests/clustering/test_efc_schedule_and_checkpoints.py",
+    "tests/clustering/test_efc_stable_ids_and_stability.py",
+    "tests/test_kmeans.py",
+)
 HEADS, OBJECTIVE = ("tests/test_heads.py",), ("tests/test_objective.py",)
 SHARDED_SEEDING = (
     "tests/test_distributed.py::test_sharded_seeding_equals_one_process_bit_for_bit",
