@@ -38,7 +38,12 @@ AMCL, FDCL = (
         "tests/losses/test_amcl_state.py",
         "tests/losses/test_queue.py",
     ),
-    ("tests/losses/test_fdcl.py",),
+    (
+        "tests/losses/test_fdcl_oracle.py",
+        "tests/losses/test_fdcl_gradients.py",
+        "tests/losses/test_fdcl_properties.py",
+        "tests/losses/test_fdcl_inputs.py",
+    ),
 )
 EFC = (
     "tests/clustering/test_efc_construction_and_update.py",
@@ -47,7 +52,13 @@ EFC = (
     "tests/clustering/test_efc_stable_ids_and_stability.py",
     "tests/test_kmeans.py",
 )
-HEADS, OBJECTIVE = ("tests/test_heads.py",), ("tests/test_objective.py",)
+HEADS = (
+    "tests/heads/test_heads_forward.py",
+    "tests/heads/test_heads_precision_and_state.py",
+    "tests/heads/test_heads_bad_input.py",
+    "tests/heads/test_heads_attribute_loss.py",
+)
+OBJECTIVE = ("tests/test_objective.py",)
 SHARDED_SEEDING = (
     "tests/test_distributed.py::test_sharded_seeding_equals_one_process_bit_for_bit",
 )
