@@ -154,6 +154,23 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     assert "--variants A B C D E --seeds 0 1 2\n" in script and "3 seeds each" in study
 
 
+def test_the_study_pages_variant_table_is_the_code() -> None:
+    """The study page's table of variants has a row for every compared variant, in the
+    study's order, and each option's row names the setting it changes."""
+    import re
+
+    from examples.sail.studies.study import VARIANTS
+    from examples.sail.studies.variants import OPTIONS, SETTINGS
+
+    study = (DOCS / "results" / "study.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| (.+) \|$", study, re.M))
+    assert tuple(rows) == VARIANTS
+    for option in OPTIONS:
+        ((field, value),) = SETTINGS[option].items()
+        shown = json.dumps(value) if isinstance(value, str) else value
+        assert f"`{field}={shown}`" in rows[option], option
+
+
 def test_the_readme_quotes_the_study_headline() -> None:
     """Every change with its interval in the README's tail paragraph is a cell of the
     generated headline (the README cannot drift from the committed study)."""
