@@ -21,23 +21,26 @@ def test_labels_are_minus_one_before_the_first_clustering() -> None:
     assert torch.equal(all_labels(efc), torch.full((30,), -1))
 
 
-def test_labels_are_minus_one_for_samples_not_seen_at_the_last_clustering() -> None:
+def clustered_on_80_then_40_more() -> EvolvingFeatureClustering:
+    """A bank of 120 blob points: the first 80 seen and clustered at epoch 0 (due every 2
+    epochs), the other 40 seen after it."""
     features, _, _ = make_blobs((40, 40, 40), dim=3)
     efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, recluster_every=2)
     efc.update(features[:80], torch.arange(80))
     assert efc.recluster_if_due(0)
     efc.update(features[80:], torch.arange(80, 120))
+    return efc
+
+
+def test_labels_are_minus_one_for_samples_not_seen_at_the_last_clustering() -> None:
+    efc = clustered_on_80_then_40_more()
     labels = all_labels(efc)
     assert (labels[:80] >= 0).all()
     assert torch.equal(labels[80:], torch.full((40,), -1))
 
 
 def test_samples_seen_since_the_last_clustering_get_labels_at_the_next() -> None:
-    features, _, _ = make_blobs((40, 40, 40), dim=3)
-    efc = EvolvingFeatureClustering(120, 3, num_clusters=3, warmup_epochs=0, recluster_every=2)
-    efc.update(features[:80], torch.arange(80))
-    assert efc.recluster_if_due(0)
-    efc.update(features[80:], torch.arange(80, 120))
+    efc = clustered_on_80_then_40_more()
     assert efc.recluster_if_due(2)
     assert (all_labels(efc) >= 0).all()
 
