@@ -24,9 +24,10 @@ which `selection` chooses among the options.
 
 Every trained run is cached under ``OUT/SCENE/VARIANT-sSEED.pt`` (per-sample test and
 validation errors, the selected epoch, its validation error, the training time), written
-atomically, so an interrupted benchmark resumes where it stopped (``--variants`` and
-``--seeds`` choose what to add); ``--report`` then (re)writes the tables from whatever is
-cached (`eth_ucy_report`): ``eth_ucy.csv``, ``eth_ucy_tables.md`` and ``eth_ucy_tails.png``.
+atomically, so an interrupted benchmark resumes where it stopped, a run cut off part-way from
+its last finished epoch (``OUT/SCENE/.unfinished/``); ``--variants`` and ``--seeds`` choose
+what to add. ``--report`` then (re)writes the tables from whatever is cached
+(`eth_ucy_report`): ``eth_ucy.csv``, ``eth_ucy_tables.md`` and ``eth_ucy_tails.png``.
 
 The tables end with constant velocity under a second protocol, the one of the constant-velocity
 paper's code (`truncated_windows`), because its published figures are measured that way.
@@ -63,7 +64,7 @@ from .eth_ucy_report import (
     section,
     write_csv,
 )
-from .run_cache import is_cached, save_result
+from .run_cache import UNFINISHED, discard_progress, is_cached, save_result
 from .stopping import train_keeping_best
 from .variants import TABLE8, TRAINED, with_variant
 
@@ -193,11 +194,20 @@ def truncated_protocol_constant_velocity(
 
 
 def train_variant(
-    variant: str, seed: int, train: Prepared, val: Prepared, test: Prepared, budget: Budget
+    variant: str,
+    seed: int,
+    train: Prepared,
+    val: Prepared,
+    test: Prepared,
+    budget: Budget,
+    *,
+    progress: Path | None = None,
 ) -> dict[str, object]:
     """Train, keep the epoch with the lowest validation minFDE (best of 20, which the mode
     probabilities do not change), refit its mode scorer, evaluate it on ``test``. With a
-    patience, stop early (see `Budget`); the result records the validation curve."""
+    patience, stop early (see `Budget`); the result records the validation curve. With a
+    ``progress`` file, an interrupted run goes on from its last finished epoch
+    (`stopping.train_keeping_best`)."""
     start = time.perf_counter()
     trainer = Trainer(variant_config(variant, seed, budget), train)
     kept = train_keeping_best(
@@ -206,12 +216,13 @@ def train_variant(
         min_epochs=budget.min_epochs,
         patience=budget.patience,
         refit_epochs=budget.mode_refit_epochs,
+        progress=progress,
     )
     return {
         **sample_errors(trainer.model, test),
         "val": sample_errors(trainer.model, val),
         **kept,
-        "seconds": time.perf_counter() - start,
+        "seconds": time.perf_counter() - start + float(kept["seconds_before_resume"]),
         "budget": asdict(budget),
         "log": trainer.log,
     }
@@ -251,8 +262,12 @@ def run(
             save_result(result, baselines)
         for variant, seed in wanted:
             print(f"{scene} {variant} seed {seed}: training", flush=True)
-            result = train_variant(variant, seed, splits["train"], val, splits["test"], budget)
+            progress = out / scene / UNFINISHED / f"{variant}-s{seed}.pt"
+            result = train_variant(
+                variant, seed, splits["train"], val, splits["test"], budget, progress=progress
+            )
             save_result(result, out / scene / f"{variant}-s{seed}.pt")
+            discard_progress(progress)
             print(
                 f"{scene} {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
                 f"{float(result['fde'].mean()):.3f} (epoch {result['epoch']}, "

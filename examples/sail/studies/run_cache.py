@@ -9,7 +9,11 @@ from typing import Any
 
 import torch
 
-__all__ = ["is_cached", "last_epoch_kept", "save_result"]
+__all__ = ["UNFINISHED", "discard_progress", "is_cached", "last_epoch_kept", "save_result"]
+
+# the folder, beside a study's results, of the progress files of runs cut off part-way
+# (`stopping.train_keeping_best`): hidden, so that no glob of results reads them
+UNFINISHED = ".unfinished"
 
 
 def save_result(result: dict[str, object], path: Path) -> None:
@@ -19,6 +23,13 @@ def save_result(result: dict[str, object], path: Path) -> None:
     temporary = path.with_name(f".{path.name}.tmp")
     torch.save(result, temporary)
     os.replace(temporary, path)
+
+
+def discard_progress(progress: Path) -> None:
+    """Delete a finished run's progress file, and its folder once that is empty."""
+    progress.unlink(missing_ok=True)
+    if progress.parent.is_dir() and not any(progress.parent.iterdir()):
+        progress.parent.rmdir()
 
 
 def is_cached(path: Path, budget: Any) -> bool:

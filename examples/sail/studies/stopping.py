@@ -1,15 +1,23 @@
 """The studies' training loop: keep the epoch of lowest validation minFDE, stop once it has
-not improved for a patience, refit the mode scorer on the kept epoch."""
+not improved for a patience, refit the mode scorer on the kept epoch. With a progress file,
+a run that was stopped part-way (a killed process, a machine handed back) goes on from its
+last finished epoch, to the same result as one that never stopped."""
 
 from __future__ import annotations
 
 import copy
 import math
 import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
 
 from ..data.prepared import Prepared
 from ..model.errors import sample_errors
 from ..training.trainer import Trainer
+from .run_cache import save_result
 
 __all__ = ["train_keeping_best"]
 
@@ -22,23 +30,43 @@ def train_keeping_best(
     patience: int | None = None,
     refit_epochs: int,
     label: str = "",
+    progress: Path | None = None,
 ) -> dict[str, object]:
     """Train to ``trainer.config.epochs``, or fewer: once ``min_epochs`` are done, stop when
     the validation minFDE (best of K, which the mode probabilities do not change) has not
     improved for ``patience`` epochs (``None``: never). The model ends at the kept epoch with
     its mode scorer refitted for ``refit_epochs`` passes.
 
+    ``progress`` (a path, or ``None``): after every epoch the whole loop's state (the
+    trainer's, the kept epoch's weights, the curve) is written there atomically, and a
+    ``trainer`` fresh from its constructor goes on from that file's epoch. A file of another
+    configuration or stopping rule is set aside and the run starts again; the caller deletes
+    the file once the run's result is saved.
+
     Returns ``val_fde`` (the kept epoch's), ``val_curve`` (one value per epoch trained),
-    ``epoch`` (the kept one) and ``trained_epochs``; each epoch's value is printed.
+    ``epoch`` (the kept one), ``trained_epochs``, ``resumed_from_epoch`` (0: not resumed)
+    and ``seconds_before_resume`` (the loop's time in the processes before this one); each
+    epoch's value is printed.
     """
-    start = time.perf_counter()
+    rule = {"config": asdict(trainer.config), "min_epochs": min_epochs, "patience": patience}
     best_fde, best_state, best_epoch = math.inf, None, 0
     curve: list[float] = []
-    while trainer.epoch < trainer.config.epochs:
+    earlier = 0.0
+    saved = _readable_progress(progress, rule, trainer.epoch)
+    if saved is not None:
+        trainer.load_state_dict(saved["trainer"])
+        best_fde, best_state, best_epoch = saved["best_fde"], saved["best_state"], saved["best"]
+        curve, earlier = list(saved["curve"]), saved["seconds"]
+        print(f"  {label}resumed after epoch {trainer.epoch}", flush=True)
+    resumed_from = trainer.epoch
+    start = time.perf_counter()
+    while trainer.epoch < trainer.config.epochs and not _patience_ran_out(
+        trainer.epoch, best_epoch, min_epochs=min_epochs, patience=patience
+    ):
         trainer.train_epoch()
         val_fde = float(sample_errors(trainer.model, val)["fde"].mean())
         curve.append(val_fde)
-        elapsed = time.perf_counter() - start
+        elapsed = earlier + time.perf_counter() - start
         print(
             f"  {label}epoch {trainer.epoch}: validation minFDE {val_fde:.4f} ({elapsed:.0f} s)",
             flush=True,
@@ -46,12 +74,51 @@ def train_keeping_best(
         if val_fde < best_fde:
             best_fde, best_epoch = val_fde, trainer.epoch
             best_state = copy.deepcopy(trainer.model.state_dict())
-        if patience is not None and (
-            trainer.epoch >= min_epochs and trainer.epoch - best_epoch >= patience
-        ):
-            break
+        if progress is not None:
+            state = {"best_fde": best_fde, "best_state": best_state, "best": best_epoch}
+            state |= {"curve": curve, "seconds": elapsed, "trainer": trainer.state_dict()}
+            save_result(rule | state, progress)
     trained = trainer.epoch
     if best_state is not None:
         trainer.model.load_state_dict(best_state)
     trainer.refit_mode_scorer(refit_epochs)
-    return {"val_fde": best_fde, "val_curve": curve, "epoch": best_epoch, "trained_epochs": trained}
+    return {
+        "val_fde": best_fde,
+        "val_curve": curve,
+        "epoch": best_epoch,
+        "trained_epochs": trained,
+        "resumed_from_epoch": resumed_from,
+        "seconds_before_resume": earlier,
+    }
+
+
+def _patience_ran_out(
+    epoch: int, best_epoch: int, *, min_epochs: int, patience: int | None
+) -> bool:
+    """Whether to stop after ``epoch`` (never before the first): past ``min_epochs`` with no
+    new best for ``patience`` epochs. Checked before each epoch, so a resumed run whose last
+    saved epoch ended it trains no further."""
+    return (
+        patience is not None
+        and epoch > 0
+        and epoch >= min_epochs
+        and epoch - best_epoch >= patience
+    )
+
+
+def _readable_progress(
+    progress: Path | None, rule: dict[str, Any], epoch: int
+) -> dict[str, Any] | None:
+    """The progress file's state when it is of this run (same configuration and stopping
+    rule) and the trainer is fresh; ``None`` when there is nothing to resume. A file that is
+    not of this run is renamed aside (``*.stale``) rather than deleted."""
+    if progress is None or not progress.exists():
+        return None
+    if epoch != 0:
+        raise ValueError(f"resuming from {progress} needs a fresh trainer (it is at epoch {epoch})")
+    saved = torch.load(progress, weights_only=False)
+    if {key: saved.get(key) for key in rule} == rule:
+        return saved
+    progress.replace(progress.with_name(progress.name + ".stale"))
+    print(f"  {progress} is of another configuration: set aside, starting again", flush=True)
+    return None

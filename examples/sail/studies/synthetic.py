@@ -16,7 +16,8 @@ with ``--converged`` at the second study's budget, stopped on a validation world
 apart (`SyntheticBudget.converged`). Every run is cached as
 ``OUT/VARIANT-sSEED.pt`` (per-sample test errors, written atomically), with
 ``OUT/baselines.pt`` (constant velocity's per-sample errors, the labels and the tokens), so an
-interrupted study resumes; `study` reads the cache.
+interrupted study resumes; `study` reads the cache. A converged run that is interrupted goes
+on from its last finished epoch (``OUT/.unfinished/``, `stopping.train_keeping_best`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,7 @@ from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
 from ..training.config import TrainConfig
 from ..training.trainer import Trainer
-from .run_cache import is_cached, save_result
+from .run_cache import UNFINISHED, discard_progress, is_cached, save_result
 from .stopping import train_keeping_best
 from .variants import TRAINED, with_variant
 
@@ -189,14 +190,16 @@ def run(
                 patience=budget.patience,
                 refit_epochs=config.mode_refit_epochs,
                 label=f"synthetic {variant} seed {seed}: ",
+                progress=out / UNFINISHED / f"{variant}-s{seed}.pt",
             )
         result = sample_errors(trainer.model, test)
         result |= kept | {
             "budget": asdict(budget),
-            "seconds": time.perf_counter() - start,
+            "seconds": time.perf_counter() - start + float(kept.get("seconds_before_resume", 0.0)),
             "log": trainer.log,
         }
         save_result(result, out / f"{variant}-s{seed}.pt")
+        discard_progress(out / UNFINISHED / f"{variant}-s{seed}.pt")
         print(
             f"synthetic {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
             f"{float(result['fde'].mean()):.3f} ({result['seconds']:.0f} s)",

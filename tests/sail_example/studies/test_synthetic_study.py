@@ -54,11 +54,15 @@ def test_runs_are_cached_with_labels_and_read_as_study_rows(tmp_path: Path) -> N
     assert everything["n_samples"] == n and everything["n_seeds"] == 1
 
 
-def test_converged_runs_stop_on_a_validation_world_generated_apart(tmp_path: Path) -> None:
+def test_converged_runs_stop_on_a_validation_world_generated_apart(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     pytest.importorskip("nuscenes")
     from dataclasses import replace
 
+    from examples.sail.studies.run_cache import UNFINISHED
     from examples.sail.studies.synthetic import SyntheticBudget, run
+    from examples.sail.training.trainer import Trainer
 
     converged = SyntheticBudget.converged()
     assert converged.val_world_seed not in (None, converged.world_seed)
@@ -67,9 +71,23 @@ def test_converged_runs_stop_on_a_validation_world_generated_apart(tmp_path: Pat
         converged, scene_seconds=10.0, epochs=3, min_epochs=1, patience=1, warmup_epochs=1
     )
     out = tmp_path / "results"
+    train_epoch = Trainer.train_epoch
+
+    def cut_off_after_the_first(self: Trainer) -> dict[str, float]:
+        if self.epoch == 1:
+            raise KeyboardInterrupt
+        return train_epoch(self)
+
+    with monkeypatch.context() as patch:
+        patch.setattr(Trainer, "train_epoch", cut_off_after_the_first)
+        with pytest.raises(KeyboardInterrupt):
+            run(tmp_path / "db", out, ["0"], [0], budget, world_options=TINY)
+    assert (out / UNFINISHED / "0-s0.pt").exists() and not (out / "0-s0.pt").exists()
     run(tmp_path / "db", out, ["0"], [0], budget, world_options=TINY)
     assert (tmp_path / "db-val1").is_dir()  # the validation world, apart from the test one
+    assert not (out / UNFINISHED).exists()  # the finished run's progress file is gone
     result = torch.load(out / "0-s0.pt", weights_only=False)
+    assert result["resumed_from_epoch"] == 1
     curve = result["val_curve"]
     assert len(curve) == result["trained_epochs"] <= 3
     assert result["epoch"] == min(range(len(curve)), key=curve.__getitem__) + 1
