@@ -60,7 +60,7 @@ HEADS = (
 )
 OBJECTIVE = ("tests/test_objective.py",)
 SHARDED_SEEDING = (
-    "tests/test_distributed.py::test_sharded_seeding_equals_one_process_bit_for_bit",
+    "tests/test_distributed_efc.py::test_sharded_seeding_equals_one_process_bit_for_bit",
 )
 ATTRIBUTES = (
     "tests/attributes/test_prediction_error.py",

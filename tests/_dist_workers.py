@@ -1,4 +1,4 @@
-"""Worker functions and shared data for ``test_distributed.py``.
+"""Worker functions and shared data for the ``test_distributed_*.py`` tests.
 
 Each scenario runs in ``WORLD_SIZE`` processes started with the ``spawn`` method (a forked child
 hangs on this machine once the parent ran threaded torch/faiss code) over the gloo backend. The
