@@ -1,19 +1,11 @@
-"""The SAIL long-tail report: every table against a NumPy-loop oracle, the files it writes, the CLI.
+"""The SAIL long-tail report's tables, each against a NumPy-loop oracle; comparisons and
+bad inputs.
 
-The data: N = 100 samples, K = 3 modes, T = 4 steps of 0.5 s (horizons 1 s and 2 s). Ground
-truth moves along +x; modes sit within 1 m of it (no miss) except constructed samples:
-
-* 5: every mode 3 m off at step 1, 0.5 m off at the end (a miss only for the any-step MR);
-* 6: every mode 3 m off throughout (a miss for both criteria);
-* 42: every mode 10 m off (the largest error; the top of ``error_rank`` among evaluated);
-* 7: its last step is invalid; 98: only steps 2-3 valid (out of the 1 s horizon, the top of
-  ``collision_risk`` and the only high-curvature turn); 99: no valid step (never evaluated,
-  though it tops both rankings).
+The data and the oracle: `_report_cases`.
 """
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import replace
 from pathlib import Path
@@ -21,146 +13,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-
-from examples.sail.report import (
-    RunPredictions,
-    compute_tables,
-    horizon_steps,
-    main,
-    write_report,
+from _report_cases import (
+    CATEGORY_NAMES,
+    K,
+    N,
+    T,
+    assert_table,
+    make_run,
+    oracle_errors,
+    oracle_subsets,
+    run_a,
 )
-from longtail_contrast.metrics import format_table
 
-N, K, T, DT = 100, 3, 4, 0.5
-PERCENTS = (1, 2, 3, 4, 5)
-CATEGORY_NAMES = {
-    0: "Normal",
-    1: "Abrupt Acceleration",
-    2: "Abrupt Deceleration",
-    3: "Abrupt Lane Change",
-    4: "High Curvature Turn",
-}
-PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
-
-
-def make_run(
-    name: str = "A", worst: int = 42, offset: float = 10.0, stability: tuple = ()
-) -> RunPredictions:
-    """The data of the module docstring; ``worst`` is the sample whose modes are ``offset`` off."""
-    rng = np.random.default_rng(0)
-    speed = rng.uniform(0.5, 2.0, N)
-    future = np.zeros((N, T, 2))
-    future[:, :, 0] = speed[:, None] * np.arange(1, T + 1)
-    offsets = rng.uniform(-0.7, 0.7, (N, K, T, 2))
-    offsets[5] = 0.0
-    offsets[5, :, :, 0] = 0.5
-    offsets[5, :, 1, 0] = 3.0
-    offsets[6] = 0.0
-    offsets[6, :, :, 0] = 3.0
-    offsets[worst] = 0.0
-    offsets[worst, :, :, 0] = offset
-    if worst != 42:  # the other run predicts sample 42 exactly
-        offsets[42] = 0.0
-    positions = future[:, None] + offsets
-    future_valid = np.ones((N, T), dtype=bool)
-    future_valid[7, 3] = False
-    future_valid[98, :2] = False
-    future_valid[99] = False
-    probs = np.stack([rng.permutation([0.5, 0.3, 0.2]) for _ in range(N)])
-    error_rank = rng.permutation(N).astype(float)
-    error_rank[42], error_rank[99] = 500.0, 1000.0
-    risk = rng.uniform(0.0, 1.0, N)
-    risk[13], risk[98], risk[99] = 5.0, 10.0, 20.0
-    categories = np.arange(N) % 4
-    categories[98] = 4
-    history = np.zeros((N, 3, 2))
-    history[:, :, 0] = -speed[:, None] * np.array([2.0, 1.0, 0.0])
-    history_valid = np.ones((N, 3), dtype=bool)
-    history_valid[0, 0] = False
-    neighbours = rng.uniform(-5, 5, (N, 2, 3, 2))
-    neighbours_valid = rng.uniform(size=(N, 2, 3)) > 0.3
-    return RunPredictions(
-        name=name,
-        positions=torch.tensor(positions),
-        probs=torch.tensor(probs),
-        future=torch.tensor(future),
-        future_valid=torch.tensor(future_valid),
-        history=torch.tensor(history),
-        history_valid=torch.tensor(history_valid),
-        neighbours=torch.tensor(neighbours * neighbours_valid[..., None]),
-        neighbours_valid=torch.tensor(neighbours_valid),
-        error_rank=torch.tensor(error_rank),
-        collision_risk=torch.tensor(risk),
-        categories=torch.tensor(categories, dtype=torch.int64),
-        dt=DT,
-        tokens=tuple(f"scene-{i // 10}/sample-{i}" for i in range(N)),
-        stability=stability,
-    )
-
-
-def run_a() -> RunPredictions:
-    return make_run("A", stability=((10, 0.2), (15, 0.8), (20, 0.95)))
-
-
-def run_b() -> RunPredictions:
-    """Sample 42 exact, sample 17 its worst instead (20 m off), no EFC."""
-    return make_run("B", worst=17, offset=20.0)
-
-
-# ---------------------------------------------------------------- the oracle (NumPy loops)
-
-
-def oracle_errors(run: RunPredictions, steps: int, k: int) -> tuple[dict, dict, dict, dict]:
-    """minADE, minFDE, final- and any-step misses per evaluated sample (index -> value)."""
-    pos, probs = run.positions.numpy(), run.probs.numpy()
-    gt, valid = run.future.numpy(), run.future_valid.numpy()
-    ade, fde, final, anywhere = {}, {}, {}, {}
-    for i in range(len(gt)):
-        kept = [t for t in range(steps) if valid[i, t]]
-        if not kept:
-            continue
-        modes = np.argsort(-probs[i])[:k]
-        distances = [[math.dist(pos[i, m, t], gt[i, t]) for t in kept] for m in modes]
-        ade[i] = min(sum(d) / len(d) for d in distances)
-        fde[i] = min(d[-1] for d in distances)
-        final[i] = float(all(d[-1] > 2.0 for d in distances))
-        anywhere[i] = float(all(max(d) > 2.0 for d in distances))
-    return ade, fde, final, anywhere
-
-
-def oracle_subsets(rank: dict, top_only: bool = False) -> dict[str, list[int]]:
-    """Top p % (ceil of p % of the evaluated samples), Rest and All by descending ``rank``."""
-    ordered = sorted(rank, key=lambda i: -rank[i])
-    n = len(ordered)
-    subsets = {f"Top {p}%": ordered[: -(-p * n // 100)] for p in PERCENTS}
-    if not top_only:
-        subsets["Rest"] = ordered[-(-5 * n // 100) :]
-    subsets["All"] = ordered
-    return subsets
-
-
-def assert_table(table: dict, subsets: dict[str, list[int]], ade: dict, fde: dict) -> None:
-    assert list(table) == list(subsets)
-    for name, members in subsets.items():
-        assert table[name]["count"] == len(members)
-        assert table[name]["minADE"] == pytest.approx(np.mean([ade[i] for i in members]))
-        assert table[name]["minFDE"] == pytest.approx(np.mean([fde[i] for i in members]))
-
-
-@pytest.fixture(scope="module")
-def runs() -> list[RunPredictions]:
-    return [run_a(), run_b()]
-
-
-@pytest.fixture(scope="module")
-def tables(runs: list[RunPredictions]) -> dict:
-    return compute_tables(runs)
-
-
-@pytest.fixture(scope="module")
-def report(runs: list[RunPredictions], tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_report(tmp_path_factory.mktemp("report"), runs, "A vs B")
-
+from examples.sail.report import RunPredictions, compute_tables, horizon_steps
 
 # ---------------------------------------------------------------- horizons
 
@@ -428,108 +293,3 @@ def test_save_and_load_round_trip(tmp_path: Path) -> None:
     torch.save({"model": torch.zeros(1)}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not a RunPredictions"):
         RunPredictions.load(tmp_path / "other.pt")
-
-
-# ---------------------------------------------------------------- the written report
-
-
-def read_csv(path: Path) -> list[dict[str, str]]:
-    with path.open(newline="") as file:
-        return list(csv.DictReader(file))
-
-
-def test_csvs_parse_back_to_the_tables(report: Path, tables: dict) -> None:
-    folder = report.parent / "tables"
-    names = {"overall", "mode_ranking", "by_error", "by_risk", "by_category", "worst_case"}
-    names.add("error_curve")
-    assert {path.stem for path in folder.glob("*.csv")} == names
-    for path in folder.glob("*.csv"):
-        assert "nan" not in path.read_text().lower()
-
-    def check(row: dict[str, str], cell: dict) -> None:
-        assert int(row["count"]) == cell["count"]
-        if row["value"] == "":
-            assert row["metric"] not in cell and int(row["count"]) == 0
-        else:
-            assert float(row["value"]) == cell[row["metric"]]
-
-    overall = read_csv(folder / "overall.csv")
-    assert len(overall) == 2 * 8
-    for row in overall:
-        assert float(row["value"]) == tables["overall"][row["model"]][row["metric"]]
-    for row in read_csv(folder / "by_error.csv"):
-        check(row, tables["by_error"][row["model"]][row["subset"]])
-    for row in read_csv(folder / "worst_case.csv"):
-        check(row, tables["worst_case"][row["model"]][row["subset"]])
-    rows = read_csv(folder / "by_risk.csv")
-    assert list(rows[0]) == [
-        "horizon_s",
-        "steps",
-        "model",
-        "subset",
-        "metric",
-        "k",
-        "value",
-        "count",
-    ]
-    assert len(rows) == 2 * 2 * 7 * 2  # horizons × models × subsets × metrics
-    for row in rows:
-        check(row, tables["by_risk"][f"{row['horizon_s']} s"][row["model"]][row["subset"]])
-    rows = read_csv(folder / "by_category.csv")
-    empty = [row for row in rows if row["value"] == ""]
-    assert {(row["horizon_s"], row["category"]) for row in empty} == {("1", "High Curvature Turn")}
-    for row in rows:
-        check(row, tables["by_category"][f"{row['horizon_s']} s"][row["model"]][row["category"]])
-    curve = read_csv(folder / "error_curve.csv")
-    assert [int(row["top_percent"]) for row in curve[:100]] == list(range(1, 101))
-
-
-def test_report_md_holds_the_tables_and_links(report: Path, tables: dict) -> None:
-    text = report.read_text()
-    assert text.startswith("# A vs B\n")
-    assert "nan" not in text.lower()
-    for section in ("Table 2", "Table 3", "Table 4", "Table 5", "Table 6", "Fig. 7"):
-        assert f"({section})" in text
-    assert format_table(tables["by_error"]) in text
-    assert format_table(tables["worst_case"]) in text
-    assert "| Horizon | Model | Top 1% |" in text
-    turn = list(tables["by_category"]["1 s"]["A"]).index("High Curvature Turn")
-    states = text.split("## By driving state")[1].splitlines()
-    row = next(line for line in states if line.startswith("| 1 s | A |"))
-    assert row.split(" | ")[2 + turn] == "-"
-    overall = tables["overall"]["A"]
-    assert f"| A | 99 | {overall['minADE_1']:.2f} | {overall['minADE_3']:.2f} |" in text
-    assert "Samples per subset: Top 1% 1, Top 2% 2" in text
-    for plot in ("error_vs_tail", "efc_stability", "risk_horizon_heatmap", "worst_cases"):
-        assert f"(plots/{plot}.png)" in text
-
-
-def test_plots_are_valid_pngs(report: Path) -> None:
-    plots = sorted(path.name for path in (report.parent / "plots").iterdir())
-    expected = ["efc_stability.png", "error_vs_tail.png", "risk_horizon_heatmap.png"]
-    assert plots == [*expected, "worst_cases.png"]
-    for name in plots:
-        data = (report.parent / "plots" / name).read_bytes()
-        assert data.startswith(PNG_MAGIC) and len(data) > 10_000
-
-
-def test_a_single_run_without_efc_skips_the_stability_plot(tmp_path: Path) -> None:
-    path = write_report(tmp_path, [run_b()], "B alone")
-    text = path.read_text()
-    assert "No run has EFC stability records" in text
-    assert "(plots/efc_stability.png)" not in text
-    assert not (tmp_path / "plots" / "efc_stability.png").exists()
-    assert (tmp_path / "plots" / "risk_horizon_heatmap.png").read_bytes().startswith(PNG_MAGIC)
-
-
-def test_cli_compares_two_saved_runs(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    run_a().save(tmp_path / "sail" / "predictions.pt")
-    run_b().save(tmp_path / "baseline.pt")
-    out = tmp_path / "report"
-    arguments = [str(tmp_path / "sail"), str(tmp_path / "baseline.pt"), "--out", str(out)]
-    main([*arguments, "--title", "SAIL vs baseline"])
-    text = (out / "report.md").read_text()
-    assert text.startswith("# SAIL vs baseline") and "| B |" in text
-    assert str(out / "report.md") in capsys.readouterr().out
-    with pytest.raises(SystemExit):
-        main([str(tmp_path / "missing"), "--out", str(out)])
