@@ -148,8 +148,11 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     assert (converged.warmup_epochs, converged.recluster_every) == (2, 1)  # 24·10/120, 24·5/120
     world = SyntheticBudget.converged()
     assert (world.epochs, world.warmup_epochs, world.recluster_every) == (48, 4, 2)
-    assert (world.min_epochs, world.patience) == (converged.min_epochs, converged.patience)
-    assert "at most 48 passes (warm-up 4, re-clustering every 2)" in " ".join(study.split())
+    assert world.min_epochs == converged.min_epochs
+    assert world.patience * converged.epochs == converged.patience * world.epochs  # 6 of 48
+    words = " ".join(study.split())
+    assert "at most 48 passes (warm-up 4, re-clustering every 2, patience 6)" in words
+    assert "the same fraction of the cap as on ETH/UCY, 6 of 48" in words
     script = (ROOT / "scripts" / "study.sh").read_text()
     assert "--variants A B C D E --seeds 0 1 2\n" in script and "3 seeds each" in study
 

@@ -39,20 +39,23 @@ def train_keeping_best(
 
     ``progress`` (a path, or ``None``): after every epoch the whole loop's state (the
     trainer's, the kept epoch's weights, the curve) is written there atomically, and a
-    ``trainer`` fresh from its constructor goes on from that file's epoch. A file of another
-    configuration or stopping rule is set aside and the run starts again; the caller deletes
-    the file once the run's result is saved.
+    ``trainer`` fresh from its constructor goes on from that file's epoch. Training does not
+    depend on the stopping rule, so a file written under another rule is resumed as long as
+    this rule would not have stopped before the file's epoch (a longer patience goes on where
+    a shorter one left off); a file of another configuration, or one this rule would have
+    stopped earlier, is set aside and the run starts again. The caller deletes the file once
+    the run's result is saved.
 
     Returns ``val_fde`` (the kept epoch's), ``val_curve`` (one value per epoch trained),
     ``epoch`` (the kept one), ``trained_epochs``, ``resumed_from_epoch`` (0: not resumed)
     and ``seconds_before_resume`` (the loop's time in the processes before this one); each
     epoch's value is printed.
     """
-    rule = {"config": asdict(trainer.config), "min_epochs": min_epochs, "patience": patience}
+    rule = {"min_epochs": min_epochs, "patience": patience}
     best_fde, best_state, best_epoch = math.inf, None, 0
     curve: list[float] = []
     earlier = 0.0
-    saved = _readable_progress(progress, rule, trainer.epoch)
+    saved = _readable_progress(progress, asdict(trainer.config), rule, trainer.epoch)
     if saved is not None:
         trainer.load_state_dict(saved["trainer"])
         best_fde, best_state, best_epoch = saved["best_fde"], saved["best_state"], saved["best"]
@@ -77,7 +80,7 @@ def train_keeping_best(
         if progress is not None:
             state = {"best_fde": best_fde, "best_state": best_state, "best": best_epoch}
             state |= {"curve": curve, "seconds": elapsed, "trainer": trainer.state_dict()}
-            save_result(rule | state, progress)
+            save_result({"config": asdict(trainer.config), **rule, **state}, progress)
     trained = trainer.epoch
     if best_state is not None:
         trainer.model.load_state_dict(best_state)
@@ -107,18 +110,31 @@ def _patience_ran_out(
 
 
 def _readable_progress(
-    progress: Path | None, rule: dict[str, Any], epoch: int
+    progress: Path | None, config: dict[str, Any], rule: dict[str, Any], epoch: int
 ) -> dict[str, Any] | None:
-    """The progress file's state when it is of this run (same configuration and stopping
-    rule) and the trainer is fresh; ``None`` when there is nothing to resume. A file that is
-    not of this run is renamed aside (``*.stale``) rather than deleted."""
+    """The progress file's state when it is of this run (same training configuration) and
+    ``rule`` (``min_epochs``, ``patience``) would have trained every epoch it holds; ``None``
+    when there is nothing to resume. A file that is not of this run is renamed aside
+    (``*.stale``) rather than deleted."""
     if progress is None or not progress.exists():
         return None
     if epoch != 0:
         raise ValueError(f"resuming from {progress} needs a fresh trainer (it is at epoch {epoch})")
     saved = torch.load(progress, weights_only=False)
-    if {key: saved.get(key) for key in rule} == rule:
+    if saved.get("config") == config and not _stops_before_the_end(saved["curve"], **rule):
         return saved
     progress.replace(progress.with_name(progress.name + ".stale"))
-    print(f"  {progress} is of another configuration: set aside, starting again", flush=True)
+    print(f"  {progress} is of another run: set aside, starting again", flush=True)
     return None
+
+
+def _stops_before_the_end(curve: list[float], *, min_epochs: int, patience: int | None) -> bool:
+    """Whether the rule would have stopped after an epoch before the last of ``curve`` (the
+    validation minFDE of epochs 1, 2, ...)."""
+    best_fde, best_epoch = math.inf, 0
+    for epoch, val_fde in enumerate(curve[:-1], start=1):
+        if val_fde < best_fde:
+            best_fde, best_epoch = val_fde, epoch
+        if _patience_ran_out(epoch, best_epoch, min_epochs=min_epochs, patience=patience):
+            return True
+    return False

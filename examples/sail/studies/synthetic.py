@@ -73,12 +73,16 @@ class SyntheticBudget:
 
     @classmethod
     def converged(
-        cls, max_epochs: int = 48, min_epochs: int = 5, patience: int = 3
+        cls, max_epochs: int = 48, min_epochs: int = 5, patience: int | None = None
     ) -> SyntheticBudget:
         """Epochs of one pass each, stopped on a validation world of seed 1 (see the class);
-        the warm-up, re-clustering and momentum are the paper's fractions of the cap. The
-        cap is twice ETH/UCY's: at 24 passes the world's first run still improved at the
-        last one."""
+        the warm-up, re-clustering and momentum are the paper's fractions of the cap, and the
+        patience (by default) the same fraction of it as ETH/UCY's, 3 of 24. The cap is twice
+        ETH/UCY's: at 24 passes the world's first run still improved at the last one; and at a
+        patience of 3 of 48, a run whose validation curve was still falling stopped on three
+        noisy epochs."""
+        if patience is None:
+            patience = max(1, round(max_epochs * 3 / 24))
         return cls(
             epochs=max_epochs,
             samples_per_epoch=None,

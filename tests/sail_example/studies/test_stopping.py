@@ -133,17 +133,58 @@ def test_a_progress_file_of_another_run_is_set_aside_and_the_run_starts_again(
     assert torch.load(progress, weights_only=False)["config"]["seed"] == 0
 
 
-def test_a_different_stopping_rule_is_another_run(data: Prepared, tmp_path: Path) -> None:
+def test_a_longer_patience_goes_on_from_a_shorter_ones_file(data: Prepared, tmp_path: Path) -> None:
+    longer = {**STOPPING, "patience": 4}
+    whole_trainer = fresh_trainer(data)
+    whole = train_keeping_best(whole_trainer, data, **longer)
     progress = tmp_path / "F-s0.pt"
     first = fresh_trainer(data)
-    cut_off_after(first, 1)
+    cut_off_after(first, 2)  # patience 2 cannot have stopped the run before its second epoch
     with pytest.raises(CutoffError):
         finish(first, data, progress)
     trainer = fresh_trainer(data)
+    resumed = train_keeping_best(trainer, data, progress=progress, **longer)
+    assert resumed["resumed_from_epoch"] == 2
+    assert_same_run(resumed, whole)
+    assert_same_weights(trainer, whole_trainer)
+
+
+def test_a_file_the_rule_would_have_stopped_earlier_is_set_aside(
+    data: Prepared, tmp_path: Path
+) -> None:
+    progress = tmp_path / "F-s0.pt"
+    first = fresh_trainer(data)
+    cut_off_after(first, 3)
+    with pytest.raises(CutoffError):
+        train_keeping_best(first, data, progress=progress, **{**STOPPING, "patience": None})
+    saved = torch.load(progress, weights_only=False)
+    saved["curve"] = [1.0, 2.0, 3.0]  # had validation risen so, patience 1 stops after epoch 2
+    torch.save(saved, progress)
+    trainer = fresh_trainer(data)
     cut_off_after(trainer, 0)
-    with pytest.raises(CutoffError):  # patience 3 does not resume patience 2's file: it trains
-        train_keeping_best(trainer, data, progress=progress, **{**STOPPING, "patience": 3})
+    with pytest.raises(CutoffError):  # not resumed: it trains from the first epoch
+        train_keeping_best(trainer, data, progress=progress, **{**STOPPING, "patience": 1})
     assert progress.with_name("F-s0.pt.stale").exists()
+    assert trainer.epoch == 0
+
+
+@pytest.mark.parametrize(
+    ("curve", "min_epochs", "patience", "stops"),
+    [
+        ([3.0, 2.0, 1.0], 0, 1, False),  # improving throughout
+        ([1.0, 2.0, 3.0], 0, 1, True),  # no new best after epoch 1: stops after epoch 2
+        ([1.0, 2.0], 0, 1, False),  # it stops after the file's last epoch, not before
+        ([1.0, 2.0, 3.0, 4.0], 3, 1, True),  # after epoch 3, once past the minimum
+        ([1.0, 2.0, 3.0], 3, 1, False),  # the minimum holds it to the file's last epoch
+        ([1.0, 2.0, 3.0, 4.0], 0, None, False),  # no patience: never
+    ],
+)
+def test_which_saved_curves_a_rule_would_have_stopped_before_their_end(
+    curve: list[float], min_epochs: int, patience: int | None, stops: bool
+) -> None:
+    from examples.sail.studies.stopping import _stops_before_the_end
+
+    assert _stops_before_the_end(curve, min_epochs=min_epochs, patience=patience) is stops
 
 
 def test_resuming_into_a_trainer_that_has_trained_raises_and_keeps_the_file(

@@ -66,7 +66,8 @@ def test_converged_runs_stop_on_a_validation_world_generated_apart(
 
     converged = SyntheticBudget.converged()
     assert converged.val_world_seed not in (None, converged.world_seed)
-    assert converged.samples_per_epoch is None and converged.patience == 3
+    assert converged.samples_per_epoch is None and converged.patience == 6  # ETH/UCY's 3 of 24
+    assert SyntheticBudget.converged(max_epochs=24).patience == 3
     budget = replace(
         converged, scene_seconds=10.0, epochs=3, min_epochs=1, patience=1, warmup_epochs=1
     )
