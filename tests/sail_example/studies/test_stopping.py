@@ -52,6 +52,17 @@ def finish(trainer: Trainer, data: Prepared, progress: Path | None) -> dict[str,
     return train_keeping_best(trainer, data, progress=progress, **STOPPING)
 
 
+def cut_off_run(
+    data: Prepared, progress: Path, epochs: int, *, seed: int = 0, **stopping: int | None
+) -> None:
+    """A run of ``seed`` (the `STOPPING` rule, with ``stopping``'s changes) cut off after
+    ``epochs`` epochs, leaving its progress file."""
+    trainer = fresh_trainer(data, seed=seed)
+    cut_off_after(trainer, epochs)
+    with pytest.raises(CutoffError):
+        train_keeping_best(trainer, data, progress=progress, **{**STOPPING, **stopping})
+
+
 def assert_same_run(resumed: dict[str, object], whole: dict[str, object]) -> None:
     for key in ("val_fde", "val_curve", "epoch", "trained_epochs"):
         assert resumed[key] == whole[key], key
@@ -78,10 +89,7 @@ def test_a_run_cut_off_part_way_goes_on_to_the_same_result(
     whole_trainer, whole_result = whole
     assert whole_result["trained_epochs"] > 3  # the cut falls before the run's end
     progress = tmp_path / ".unfinished" / "F-s0.pt"
-    first = fresh_trainer(data)
-    cut_off_after(first, cut_after)
-    with pytest.raises(CutoffError):
-        finish(first, data, progress)
+    cut_off_run(data, progress, cut_after)
     assert progress.exists()
     trainer = fresh_trainer(data)
     resumed = finish(trainer, data, progress)
@@ -120,10 +128,7 @@ def test_a_progress_file_of_another_run_is_set_aside_and_the_run_starts_again(
     data: Prepared, tmp_path: Path
 ) -> None:
     progress = tmp_path / "F-s0.pt"
-    other = fresh_trainer(data, seed=1)
-    cut_off_after(other, 1)
-    with pytest.raises(CutoffError):
-        finish(other, data, progress)
+    cut_off_run(data, progress, 1, seed=1)
     saved = progress.read_bytes()
     trainer = fresh_trainer(data)
     cut_off_after(trainer, 1)
@@ -138,10 +143,7 @@ def test_a_longer_patience_goes_on_from_a_shorter_ones_file(data: Prepared, tmp_
     whole_trainer = fresh_trainer(data)
     whole = train_keeping_best(whole_trainer, data, **longer)
     progress = tmp_path / "F-s0.pt"
-    first = fresh_trainer(data)
-    cut_off_after(first, 2)  # patience 2 cannot have stopped the run before its second epoch
-    with pytest.raises(CutoffError):
-        finish(first, data, progress)
+    cut_off_run(data, progress, 2)  # patience 2 cannot have stopped it before its second epoch
     trainer = fresh_trainer(data)
     resumed = train_keeping_best(trainer, data, progress=progress, **longer)
     assert resumed["resumed_from_epoch"] == 2
@@ -153,10 +155,7 @@ def test_a_file_the_rule_would_have_stopped_earlier_is_set_aside(
     data: Prepared, tmp_path: Path
 ) -> None:
     progress = tmp_path / "F-s0.pt"
-    first = fresh_trainer(data)
-    cut_off_after(first, 3)
-    with pytest.raises(CutoffError):
-        train_keeping_best(first, data, progress=progress, **{**STOPPING, "patience": None})
+    cut_off_run(data, progress, 3, patience=None)
     saved = torch.load(progress, weights_only=False)
     saved["curve"] = [1.0, 2.0, 3.0]  # had validation risen so, patience 1 stops after epoch 2
     torch.save(saved, progress)
@@ -191,10 +190,7 @@ def test_resuming_into_a_trainer_that_has_trained_raises_and_keeps_the_file(
     data: Prepared, tmp_path: Path
 ) -> None:
     progress = tmp_path / "F-s0.pt"
-    first = fresh_trainer(data)
-    cut_off_after(first, 1)
-    with pytest.raises(CutoffError):
-        finish(first, data, progress)
+    cut_off_run(data, progress, 1)
     saved = progress.read_bytes()
     trainer = fresh_trainer(data)
     trainer.train_epoch()
