@@ -1,8 +1,10 @@
 """Validation curves of the cached runs: does a run stop improving before it stops?
 
-`plot_curves` draws the validation minFDE (best of 20, metres) of every cached run against its
+`plot_curves` draws the validation minFDE (best of K, metres) of every cached run against its
 epoch, one panel per folder of runs (an ETH/UCY scene, the generated world), one colour per
-variant, a thin line per seed and a marker at the epoch the run kept. The runs record their
+variant, a thin line per seed and a marker at the epoch the run kept. The minFDE axis is
+logarithmic, so that the last epochs, where the runs flatten, are not squeezed under the first
+ones (the generated world's first epochs are four times its last). The runs record their
 curve from the converged study on (`val_curve`); runs cached without one are left out.
 """
 
@@ -49,6 +51,7 @@ def plot_curves(
     if not curves:
         return None
     plt = pyplot()
+    from matplotlib.ticker import MaxNLocator, NullLocator, ScalarFormatter
 
     shown = [panel for panel in panels if any(key[0] == panel for key in curves)]
     figure, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.2), squeeze=False)
@@ -66,6 +69,11 @@ def plot_curves(
             axis.plot(epochs, curve, color=colours[variant], linewidth=0.9, alpha=0.8, label=label)
             axis.plot([kept], [curve[kept - 1]], "o", color=colours[variant], markersize=3)
         axis.set_title(scene)
+        axis.set_yscale("log")
+        # ticks at round metres, as on a linear axis, rather than at powers of ten
+        axis.yaxis.set_major_locator(MaxNLocator(nbins=6))
+        axis.yaxis.set_major_formatter(ScalarFormatter())
+        axis.yaxis.set_minor_locator(NullLocator())
         axis.set_xlabel("epoch (one pass)")
         axis.grid(alpha=0.3)
     axes[0][0].set_ylabel("validation minFDE (m)")
