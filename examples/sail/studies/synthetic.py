@@ -237,9 +237,17 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="SyntheticBudget.converged: passes until a validation world stops improving",
     )
+    parser.add_argument(
+        "--patience",
+        type=int,
+        help="with --converged: epochs without a lower validation minFDE before a run stops "
+        "(default: 6, an eighth of the 48-pass cap; 48 trains every pass)",
+    )
     args = parser.parse_args(argv)
+    if args.patience is not None and (not args.converged or args.patience < 1):
+        parser.error("--patience takes a positive number of epochs, with --converged")
     budget = (
-        replace(SyntheticBudget.converged(), scene_seconds=args.scene_seconds)
+        replace(SyntheticBudget.converged(patience=args.patience), scene_seconds=args.scene_seconds)
         if args.converged
         else SyntheticBudget(**field_values(SyntheticBudget, args))
     )

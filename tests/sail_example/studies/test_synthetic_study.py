@@ -95,3 +95,22 @@ def test_converged_runs_stop_on_a_validation_world_generated_apart(
     assert "cls_refit" not in result["log"][-1]  # refitted on the kept epoch instead
     with pytest.raises(ValueError, match="val_world_seed must differ"):
         run(tmp_path / "db2", out / "x", ["0"], [0], replace(budget, val_world_seed=0))
+
+
+def test_the_command_line_sets_the_converged_patience(monkeypatch: pytest.MonkeyPatch) -> None:
+    from dataclasses import replace
+
+    from examples.sail.studies import synthetic
+
+    budgets: list[synthetic.SyntheticBudget] = []
+    monkeypatch.setattr(synthetic, "run", lambda *args: budgets.append(args[-1]))
+    synthetic.main(["--converged"])
+    synthetic.main(["--converged", "--patience", "48"])
+    assert budgets == [
+        synthetic.SyntheticBudget.converged(),
+        replace(synthetic.SyntheticBudget.converged(), patience=48),
+    ]
+    for wrong in (["--patience", "48"], ["--converged", "--patience", "0"]):
+        with pytest.raises(SystemExit):
+            synthetic.main(wrong)
+    assert len(budgets) == 2  # a refused command runs nothing
