@@ -48,6 +48,8 @@ exclude_docs: |
   results/study_selection.md
   results/study_epochs.md
   results/study_headline.md
+  results/study_ablation.md
+  results/study_every_pass.md
   results/predictor_accuracy.md
   results/demo_figures.md
   performance/predictor_tables.md

@@ -13,7 +13,8 @@ world() { .venv/bin/python -m examples.sail synthetic-study --converged "$@"; }
 tables() {
     .venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
         --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
-        --synthetic-converged results/synthetic_converged --out docs/results
+        --synthetic-converged results/synthetic_converged \
+        --synthetic-every-pass results/synthetic_converged_every_pass --out docs/results
 }
 
 # ETH/UCY: 0, F (the objective's defaults), Fw and Fp (chosen on validation windows) on five
@@ -43,6 +44,8 @@ if [ -n "$chosen" ] && [ "$chosen" != F ]; then
 fi
 world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4
 world --out results/synthetic_converged --variants 0 --seeds 5
+# F of seed 1 through every pass of the cap: does the patience stop the world's runs too early?
+world --out results/synthetic_converged_every_pass --variants F --seeds 1 --patience 48
 if [ -n "$chosen" ] && [ "$chosen" != F ]; then
     world --out results/synthetic_converged --variants "$chosen" --seeds 0 1 2 3 4
 fi

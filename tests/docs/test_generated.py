@@ -96,7 +96,8 @@ def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     assert arguments[-2:] == ["--out", str(DOCS / "results")]
     study_main([*arguments[:-1], str(tmp_path)])
     names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
-    for name in (*names, "study_selection.md", "study_ablation.csv", "study_ablation.md"):
+    names += ("study_selection.md", "study_ablation.csv", "study_ablation.md")
+    for name in (*names, "study_every_pass.csv", "study_every_pass.md"):
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
 
 
@@ -155,6 +156,15 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     assert "the same fraction of the cap as on ETH/UCY, 6 of 48" in words
     script = (ROOT / "scripts" / "study.sh").read_text()
     assert "--variants A B C D E --seeds 0 1 2\n" in script and "3 seeds each" in study
+    # the every-pass check (every_pass.py): its run, and the rule the page fixes in words
+    from examples.sail.studies.every_pass import MARGIN
+
+    assert f"--variants F --seeds 1 --patience {world.epochs}\n" in script
+    assert f"through every pass of the cap (`--patience {world.epochs}`" in words
+    assert (
+        f"a validation minFDE at least {100 * MARGIN:.0f} % below the one that patience would "
+        f"have kept, a patience of {world.patience} stops the world's runs too early" in words
+    )
 
 
 def test_the_study_pages_variant_table_is_the_code() -> None:

@@ -10,7 +10,7 @@ import math
 import time
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 
@@ -19,7 +19,7 @@ from ..model.errors import sample_errors
 from ..training.trainer import Trainer
 from .run_cache import save_result
 
-__all__ = ["train_keeping_best"]
+__all__ = ["StoppingPoint", "stopping_point", "train_keeping_best"]
 
 
 def train_keeping_best(
@@ -128,13 +128,34 @@ def _readable_progress(
     return None
 
 
-def _stops_before_the_end(curve: list[float], *, min_epochs: int, patience: int | None) -> bool:
-    """Whether the rule would have stopped after an epoch before the last of ``curve`` (the
-    validation minFDE of epochs 1, 2, ...)."""
+class StoppingPoint(NamedTuple):
+    """Where a rule ends a run: the epochs it trains, the epoch it keeps and that epoch's
+    validation minFDE (the names of `train_keeping_best`'s result)."""
+
+    trained_epochs: int
+    epoch: int
+    val_fde: float
+
+
+def stopping_point(curve: list[float], *, min_epochs: int, patience: int | None) -> StoppingPoint:
+    """What `train_keeping_best` with this rule does on a run whose validation minFDE of
+    epochs 1, 2, ... is ``curve`` (non-empty), as far as the curve goes: training does not
+    depend on the rule, so a curve trained under a longer patience tells where a shorter one
+    stops and what it keeps."""
+    if not curve:
+        raise ValueError("stopping_point needs a curve of at least one epoch")
     best_fde, best_epoch = math.inf, 0
-    for epoch, val_fde in enumerate(curve[:-1], start=1):
+    for epoch, val_fde in enumerate(curve, start=1):
         if val_fde < best_fde:
             best_fde, best_epoch = val_fde, epoch
         if _patience_ran_out(epoch, best_epoch, min_epochs=min_epochs, patience=patience):
-            return True
-    return False
+            return StoppingPoint(epoch, best_epoch, best_fde)
+    return StoppingPoint(len(curve), best_epoch, best_fde)
+
+
+def _stops_before_the_end(curve: list[float], *, min_epochs: int, patience: int | None) -> bool:
+    """Whether the rule would have stopped after an epoch before the last of ``curve``."""
+    if not curve:
+        return False
+    point = stopping_point(curve, min_epochs=min_epochs, patience=patience)
+    return point.trained_epochs < len(curve)
