@@ -14,6 +14,8 @@ __all__ = ["UNFINISHED", "discard_progress", "is_cached", "last_epoch_kept", "sa
 # the folder, beside a study's results, of the progress files of runs cut off part-way
 # (`stopping.train_keeping_best`): hidden, so that no glob of results reads them
 UNFINISHED = ".unfinished"
+# the budget's fields that only say when a run stops, not how it trains
+STOPPING_RULE = {"min_epochs", "patience"}
 
 
 def save_result(result: dict[str, object], path: Path) -> None:
@@ -35,12 +37,23 @@ def discard_progress(progress: Path) -> None:
 def is_cached(path: Path, budget: Any) -> bool:
     """Whether ``path`` holds a finished run of this budget (a dataclass; a run of another
     budget is trained again). A field the budget gained after the run was cached counts at
-    its default."""
+    its default. A run of another stopping rule (``min_epochs``, ``patience``) counts when
+    its validation curve shows that this budget's rule ends it alike
+    (`stopping.ends_alike`): a run that trained to the cap is every longer patience's run."""
     if not path.exists():
         return False
-    saved = torch.load(path, weights_only=False)["budget"]
+    result = torch.load(path, weights_only=False)
     defaults = {field.name: field.default for field in fields(budget)}
-    return {**defaults, **saved} == asdict(budget)
+    saved, wanted = {**defaults, **result["budget"]}, asdict(budget)
+    if saved == wanted:
+        return True
+    differing = {name for name in wanted if saved.get(name) != wanted[name]}
+    if not differing <= STOPPING_RULE:
+        return False
+    from .stopping import ends_alike  # it saves through this module
+
+    rule = {name: wanted[name] for name in STOPPING_RULE}
+    return ends_alike(result, epochs=wanted["epochs"], **rule)
 
 
 def last_epoch_kept(result: dict[str, Any]) -> bool:

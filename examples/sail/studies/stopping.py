@@ -19,7 +19,7 @@ from ..model.errors import sample_errors
 from ..training.trainer import Trainer
 from .run_cache import save_result
 
-__all__ = ["StoppingPoint", "stopping_point", "train_keeping_best"]
+__all__ = ["StoppingPoint", "ends_alike", "stopping_point", "train_keeping_best"]
 
 
 def train_keeping_best(
@@ -151,6 +151,27 @@ def stopping_point(curve: list[float], *, min_epochs: int, patience: int | None)
         if _patience_ran_out(epoch, best_epoch, min_epochs=min_epochs, patience=patience):
             return StoppingPoint(epoch, best_epoch, best_fde)
     return StoppingPoint(len(curve), best_epoch, best_fde)
+
+
+def ends_alike(
+    result: dict[str, Any], *, epochs: int, min_epochs: int, patience: int | None
+) -> bool:
+    """Whether a finished run (``result`` of `train_keeping_best`, with its ``val_curve``)
+    ends as a run of the rule ``min_epochs``, ``patience`` with a cap of ``epochs`` would:
+    the rule stops where the run stopped (or neither stops before the cap) and keeps the same
+    epoch. Training does not depend on the rule, so such a run is that rule's run too."""
+    curve = list(result.get("val_curve", []))
+    if not curve or len(curve) != result["trained_epochs"]:
+        return False
+    point = stopping_point(curve, min_epochs=min_epochs, patience=patience)
+    stopped = _patience_ran_out(
+        point.trained_epochs, point.epoch, min_epochs=min_epochs, patience=patience
+    )
+    return (
+        point.trained_epochs == len(curve)
+        and point.epoch == result["epoch"]
+        and (stopped or len(curve) == epochs)
+    )
 
 
 def _stops_before_the_end(curve: list[float], *, min_epochs: int, patience: int | None) -> bool:
