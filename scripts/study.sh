@@ -14,7 +14,7 @@ tables() {
     .venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
         --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
         --synthetic-converged results/synthetic_converged \
-        --synthetic-every-pass results/synthetic_converged_every_pass --out docs/results
+        --synthetic-superseded results/synthetic_converged_patience6 --out docs/results
 }
 
 # ETH/UCY: 0, F (the objective's defaults), Fw and Fp (chosen on validation windows) on five
@@ -33,8 +33,8 @@ benchmark --out results/eth_ucy_modes --variants 0 --seeds 5 \
 # improving (Budget.converged). ETH/UCY first, its runs being the short ones: 0 and F on every
 # scene and seed, so that the headline exists early, then variant 0 of seed 5 and the options on
 # two seeds for the validation choice, the chosen one (which the tables print) on the other
-# seeds unless it is F; then the generated world, stopped on a validation world of its own, with
-# the same variants, and the Table 8 ablation
+# seeds unless it is F; then the generated world, every pass of its cap with the best epoch
+# kept on a validation world of its own, with the same variants, and the Table 8 ablation
 benchmark --out results/eth_ucy_converged --converged --variants 0 F --seeds 0 1 2 3 4
 benchmark --out results/eth_ucy_converged --converged --variants 0 --seeds 5
 benchmark --out results/eth_ucy_converged --converged --variants Fp Fk --seeds 0 1
@@ -44,8 +44,6 @@ if [ -n "$chosen" ] && [ "$chosen" != F ]; then
 fi
 world --out results/synthetic_converged --variants 0 F --seeds 0 1 2 3 4
 world --out results/synthetic_converged --variants 0 --seeds 5
-# F of seed 1 through every pass of the cap: does the patience stop the world's runs too early?
-world --out results/synthetic_converged_every_pass --variants F --seeds 1 --patience 48
 if [ -n "$chosen" ] && [ "$chosen" != F ]; then
     world --out results/synthetic_converged --variants "$chosen" --seeds 0 1 2 3 4
 fi

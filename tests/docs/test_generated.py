@@ -97,7 +97,7 @@ def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     study_main([*arguments[:-1], str(tmp_path)])
     names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
     names += ("study_selection.md", "study_ablation.csv", "study_ablation.md")
-    for name in (*names, "study_every_pass.csv", "study_every_pass.md"):
+    for name in (*names, "study_every_pass.md"):
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
 
 
@@ -149,21 +149,24 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     assert (converged.warmup_epochs, converged.recluster_every) == (2, 1)  # 24·10/120, 24·5/120
     world = SyntheticBudget.converged()
     assert (world.epochs, world.warmup_epochs, world.recluster_every) == (48, 4, 2)
-    assert world.min_epochs == converged.min_epochs
-    assert world.patience * converged.epochs == converged.patience * world.epochs  # 6 of 48
+    assert world.min_epochs == converged.min_epochs and world.patience == world.epochs
     words = " ".join(study.split())
-    assert "at most 48 passes (warm-up 4, re-clustering every 2, patience 6)" in words
-    assert "the same fraction of the cap as on ETH/UCY, 6 of 48" in words
+    assert "every one of 48 passes (warm-up 4, re-clustering every 2)" in words
     script = (ROOT / "scripts" / "study.sh").read_text()
     assert "--variants A B C D E --seeds 0 1 2\n" in script and "3 seeds each" in study
-    # the every-pass check (every_pass.py): its run, and the rule the page fixes in words
+    # the every-pass check (every_pass.py): the rule the page fixes in words, with the
+    # patience of the superseded runs
+    import torch
+
     from examples.sail.studies.every_pass import MARGIN
 
-    assert f"--variants F --seeds 1 --patience {world.epochs}\n" in script
-    assert f"through every pass of the cap (`--patience {world.epochs}`" in words
+    superseded = torch.load(
+        ROOT / "results" / "synthetic_converged_patience6" / "F-s1.pt", weights_only=False
+    )["budget"]
+    assert superseded["patience"] == 6 and superseded["epochs"] == world.epochs
     assert (
-        f"a validation minFDE at least {100 * MARGIN:.0f} % below the one that patience would "
-        f"have kept, a patience of {world.patience} stops the world's runs too early" in words
+        f"a validation minFDE at least {100 * MARGIN:.0f} % below the one that patience keeps, "
+        f"a patience of {superseded['patience']} stops the world's runs too early" in words
     )
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import torch
 
-from .figures import pyplot, save_figure
+from .figures import log_metres, pyplot, save_figure
 
 __all__ = ["plot_curves", "validation_curves"]
 
@@ -51,7 +51,6 @@ def plot_curves(
     if not curves:
         return None
     plt = pyplot()
-    from matplotlib.ticker import MaxNLocator, NullLocator, ScalarFormatter
 
     shown = [panel for panel in panels if any(key[0] == panel for key in curves)]
     figure, axes = plt.subplots(1, len(shown), figsize=(3.6 * len(shown), 3.2), squeeze=False)
@@ -69,11 +68,7 @@ def plot_curves(
             axis.plot(epochs, curve, color=colours[variant], linewidth=0.9, alpha=0.8, label=label)
             axis.plot([kept], [curve[kept - 1]], "o", color=colours[variant], markersize=3)
         axis.set_title(scene)
-        axis.set_yscale("log")
-        # ticks at round metres, as on a linear axis, rather than at powers of ten
-        axis.yaxis.set_major_locator(MaxNLocator(nbins=6))
-        axis.yaxis.set_major_formatter(ScalarFormatter())
-        axis.yaxis.set_minor_locator(NullLocator())
+        log_metres(axis)
         axis.set_xlabel("epoch (one pass)")
         axis.grid(alpha=0.3)
     axes[0][0].set_ylabel("validation minFDE (m)")

@@ -7,7 +7,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-__all__ = ["draw_forest", "pyplot", "save_figure"]
+__all__ = ["draw_forest", "log_metres", "pyplot", "save_figure"]
 
 
 def pyplot() -> Any:
@@ -27,6 +27,18 @@ def save_figure(figure: Any, path: Path, *, dpi: int = 120) -> Path:
     figure.savefig(path, dpi=dpi)
     pyplot().close(figure)
     return path
+
+
+def log_metres(axis: Any) -> None:
+    """A logarithmic y axis on ``axis`` with ticks at round metres, as on a linear axis,
+    rather than at powers of ten (validation curves: their flat ends are not squeezed under
+    their first epochs)."""
+    from matplotlib.ticker import MaxNLocator, NullLocator, ScalarFormatter
+
+    axis.set_yscale("log")
+    axis.yaxis.set_major_locator(MaxNLocator(nbins=6))
+    axis.yaxis.set_major_formatter(ScalarFormatter())
+    axis.yaxis.set_minor_locator(NullLocator())
 
 
 def draw_forest(

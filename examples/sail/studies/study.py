@@ -409,17 +409,17 @@ def main(argv: list[str] | None = None) -> None:
         help="eth_ucy_benchmark --converged's --out (optional): the converged rows and curves",
     )
     parser.add_argument(
-        "--synthetic-every-pass",
+        "--synthetic-superseded",
         type=Path,
         default=None,
-        help="with --synthetic-converged: the runs trained through every pass (--patience 48)",
+        help="with --synthetic-converged: the world's runs of its earlier patience (every_pass)",
     )
     parser.add_argument("--heldout-seed", type=int, default=5)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     args = parser.parse_args(argv)
-    if args.synthetic_every_pass is not None and args.synthetic_converged is None:
-        parser.error("--synthetic-every-pass compares with --synthetic-converged's variant 0")
+    if args.synthetic_superseded is not None and args.synthetic_converged is None:
+        parser.error("--synthetic-superseded is checked against --synthetic-converged's runs")
     rows = eth_ucy_rows(args.eth_ucy, args.heldout_seed, args.seeds)
     if args.synthetic is not None:
         rows += synthetic_rows(args.synthetic, args.heldout_seed, args.seeds)
@@ -442,16 +442,11 @@ def main(argv: list[str] | None = None) -> None:
         ablation = ablation_rows(args.synthetic_converged, args.heldout_seed, args.seeds)
         for path in write_ablation(ablation, args.out):
             print(f"wrote {path}")
-        if args.synthetic_every_pass is not None:
+        if args.synthetic_superseded is not None:
             from .every_pass import write_every_pass  # it builds on this module
 
-            for path in write_every_pass(
-                args.synthetic_every_pass,
-                args.synthetic_converged,
-                args.heldout_seed,
-                seeds,
-                args.out,
-            ):
+            superseded = args.synthetic_superseded
+            for path in write_every_pass(converged_world, superseded, args.seeds, args.out):
                 print(f"wrote {path}")
         panels["generated world"] = args.synthetic_converged
         world = selected_epochs([args.synthetic_converged], seeds, (*VARIANTS, *ABLATED))

@@ -75,14 +75,16 @@ class SyntheticBudget:
     def converged(
         cls, max_epochs: int = 48, min_epochs: int = 5, patience: int | None = None
     ) -> SyntheticBudget:
-        """Epochs of one pass each, stopped on a validation world of seed 1 (see the class);
-        the warm-up, re-clustering and momentum are the paper's fractions of the cap, and the
-        patience (by default) the same fraction of it as ETH/UCY's, 3 of 24. The cap is twice
-        ETH/UCY's: at 24 passes the world's first run still improved at the last one; and at a
-        patience of 3 of 48, a run whose validation curve was still falling stopped on three
-        noisy epochs."""
+        """Epochs of one pass each, kept on a validation world of seed 1 (see the class); the
+        warm-up, re-clustering and momentum are the paper's fractions of the cap, and the
+        patience (by default) the whole cap: every run trains all its passes and keeps its best
+        validation epoch. The cap is twice ETH/UCY's: at 24 passes the world's first run still
+        improved at the last one. Shorter patiences stopped runs too early: at 3 of 48 a run
+        whose validation curve was still falling stopped on three noisy epochs, and at 6 of 48
+        (ETH/UCY's fraction of its cap) `F` of seed 1, trained on through every pass, kept an
+        epoch past the stop with a validation minFDE more than 10 % lower (`every_pass`)."""
         if patience is None:
-            patience = max(1, round(max_epochs * 3 / 24))
+            patience = max_epochs
         return cls(
             epochs=max_epochs,
             samples_per_epoch=None,
@@ -241,7 +243,7 @@ def main(argv: list[str] | None = None) -> None:
         "--patience",
         type=int,
         help="with --converged: epochs without a lower validation minFDE before a run stops "
-        "(default: 6, an eighth of the 48-pass cap; 48 trains every pass)",
+        "(default: 48, the whole cap: every pass is trained)",
     )
     args = parser.parse_args(argv)
     if args.patience is not None and (not args.converged or args.patience < 1):

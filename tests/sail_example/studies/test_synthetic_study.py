@@ -66,8 +66,8 @@ def test_converged_runs_stop_on_a_validation_world_generated_apart(
 
     converged = SyntheticBudget.converged()
     assert converged.val_world_seed not in (None, converged.world_seed)
-    assert converged.samples_per_epoch is None and converged.patience == 6  # ETH/UCY's 3 of 24
-    assert SyntheticBudget.converged(max_epochs=24).patience == 3
+    assert converged.samples_per_epoch is None and converged.patience == converged.epochs == 48
+    assert SyntheticBudget.converged(max_epochs=24).patience == 24  # every pass of any cap
     budget = replace(
         converged, scene_seconds=10.0, epochs=3, min_epochs=1, patience=1, warmup_epochs=1
     )
@@ -105,12 +105,13 @@ def test_the_command_line_sets_the_converged_patience(monkeypatch: pytest.Monkey
     budgets: list[synthetic.SyntheticBudget] = []
     monkeypatch.setattr(synthetic, "run", lambda *args: budgets.append(args[-1]))
     synthetic.main(["--converged"])
-    synthetic.main(["--converged", "--patience", "48"])
+    synthetic.main(["--converged", "--patience", "6"])
     assert budgets == [
         synthetic.SyntheticBudget.converged(),
-        replace(synthetic.SyntheticBudget.converged(), patience=48),
+        replace(synthetic.SyntheticBudget.converged(), patience=6),
     ]
-    for wrong in (["--patience", "48"], ["--converged", "--patience", "0"]):
+    assert budgets[0].patience == 48  # every pass by default
+    for wrong in (["--patience", "6"], ["--converged", "--patience", "0"]):
         with pytest.raises(SystemExit):
             synthetic.main(wrong)
     assert len(budgets) == 2  # a refused command runs nothing
