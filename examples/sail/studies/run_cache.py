@@ -47,7 +47,8 @@ def is_cached(path: Path, budget: Any) -> bool:
     saved, wanted = {**defaults, **result["budget"]}, asdict(budget)
     if saved == wanted:
         return True
-    differing = {name for name in wanted if saved.get(name) != wanted[name]}
+    # a field the run has and the budget lost differs too: such a run is trained again
+    differing = {name for name in saved | wanted if saved.get(name) != wanted.get(name)}
     if not differing <= STOPPING_RULE:
         return False
     from .stopping import ends_alike  # it saves through this module

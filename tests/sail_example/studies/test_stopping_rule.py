@@ -123,6 +123,9 @@ def test_a_run_of_another_patience_is_cached_when_its_curve_ends_alike(tmp_path:
     save_result({"budget": asdict(patience_6), **run_of(curve)}, full)
     assert is_cached(full, every_pass) and is_cached(full, patience_6)
     assert not is_cached(full, replace(every_pass, warmup_epochs=2))  # another training
+    lost = tmp_path / "0-s2.pt"  # a run of a budget field that the budget no longer has
+    save_result({"budget": {**asdict(patience_6), "dropped": 1}, **run_of(curve)}, lost)
+    assert not is_cached(lost, every_pass) and not is_cached(lost, patience_6)
     early = tmp_path / "F-s1.pt"
     save_result({"budget": asdict(patience_6), **run_of([*curve[:7], *[2.0] * 6])}, early)
     assert is_cached(early, patience_6) and not is_cached(early, every_pass)
