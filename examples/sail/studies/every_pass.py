@@ -137,8 +137,9 @@ def plot_every_pass(
     checks: dict[tuple[str, int], PatienceCheck],
     path: Path,
 ) -> Path:
-    """One panel per checked run: its validation curve, the superseded run's and, for a
-    variant other than 0, variant 0's of the same seed; a dotted line where the earlier rule
+    """One panel per checked run: its validation curve, the superseded run's (dashed, so that
+    where it is the same curve both show) and, for a variant other than 0, variant 0's of the
+    same seed; each role in one colour in every panel, a dotted line where the earlier rule
     stops the longer curve and a marker at each kept epoch."""
     plt = pyplot()
 
@@ -150,19 +151,21 @@ def plot_every_pass(
     for axis in axes.flat[len(checks) :]:
         axis.set_visible(False)
     for axis, ((variant, seed), check) in zip(axes.flat, checks.items(), strict=False):
-        runs = {
-            f"{variant}, current rule": converged / f"{variant}-s{seed}.pt",
-            f"{variant}, patience {check.patience}": superseded / f"{variant}-s{seed}.pt",
-        }
+        name = f"{variant}-s{seed}.pt"
+        runs = [  # label, cached run, colour, line style
+            (f"{variant}, current rule", converged / name, "C0", "-"),
+            (f"{variant}, patience {check.patience}", superseded / name, "C1", "--"),
+        ]
         if variant != "0":
-            runs["0, current rule"] = converged / f"0-s{seed}.pt"
-        for label, run in runs.items():
+            runs.append(("0, current rule", converged / f"0-s{seed}.pt", "C2", "-"))
+        for label, run, colour, style in runs:
             if not run.exists():
                 continue
             result = torch.load(run, weights_only=False)
             curve, kept = list(result["val_curve"]), int(result["epoch"])
-            (line,) = axis.plot(range(1, len(curve) + 1), curve, linewidth=0.9, label=label)
-            axis.plot([kept], [curve[kept - 1]], "o", color=line.get_color(), markersize=3)
+            epochs = range(1, len(curve) + 1)
+            axis.plot(epochs, curve, style, color=colour, linewidth=0.9, label=label)
+            axis.plot([kept], [curve[kept - 1]], "o", color=colour, markersize=3)
         axis.axvline(check.earlier_rule.trained_epochs, color="grey", linewidth=0.8, linestyle=":")
         log_metres(axis)
         axis.set_title(f"generated world, {variant} of seed {seed}", fontsize=10)
