@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 
 from .figures import log_metres, pyplot, save_figure
+from .run_cache import run_file
 
 __all__ = ["plot_curves", "validation_curves"]
 
@@ -30,7 +31,7 @@ def validation_curves(
     for panel, folder in panels.items():
         for variant in variants:
             for seed in seeds:
-                path = folder / f"{variant}-s{seed}.pt"
+                path = folder / run_file(variant, seed)
                 if not path.exists():
                     continue
                 result = torch.load(path, weights_only=False)

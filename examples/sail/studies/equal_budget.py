@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from ..data.eth_ucy import SCENES
-from .run_cache import last_epoch_kept
+from .run_cache import last_epoch_kept, run_file
 
 __all__ = ["CHOICES", "choices_markdown", "equal_budget_markdown", "run_metrics"]
 
@@ -60,7 +60,7 @@ def equal_budget_markdown(before: Path, after: Path, variants: tuple[str, ...] =
             continue
         for name, folder in (("before", before), ("after", after)):
             runs = {
-                (scene, seed): run_metrics(folder / scene / f"{variant}-s{seed}.pt")
+                (scene, seed): run_metrics(folder / scene / run_file(variant, seed))
                 for scene in SCENES
                 for seed in seeds
             }

@@ -64,7 +64,7 @@ from .eth_ucy_report import (
     section,
     write_csv,
 )
-from .run_cache import UNFINISHED, discard_progress, is_cached, save_result
+from .run_cache import is_cached, progress_path, run_file, save_result, store_run
 from .stopping import train_keeping_best
 from .variants import TABLE8, TRAINED, with_variant
 
@@ -242,7 +242,7 @@ def run(
             (variant, seed)
             for seed in seeds
             for variant in variants
-            if not is_cached(out / scene / f"{variant}-s{seed}.pt", budget)
+            if not is_cached(out / scene / run_file(variant, seed), budget)
         ]
         baselines = out / scene / "baselines.pt"
         if not wanted and baselines.exists():
@@ -262,12 +262,11 @@ def run(
             save_result(result, baselines)
         for variant, seed in wanted:
             print(f"{scene} {variant} seed {seed}: training", flush=True)
-            progress = out / scene / UNFINISHED / f"{variant}-s{seed}.pt"
+            progress = progress_path(out / scene, variant, seed)
             result = train_variant(
                 variant, seed, splits["train"], val, splits["test"], budget, progress=progress
             )
-            save_result(result, out / scene / f"{variant}-s{seed}.pt")
-            discard_progress(progress)
+            store_run(result, out / scene, variant, seed)
             print(
                 f"{scene} {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
                 f"{float(result['fde'].mean()):.3f} (epoch {result['epoch']}, "

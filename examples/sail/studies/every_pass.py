@@ -24,6 +24,7 @@ from typing import Any, NamedTuple
 import torch
 
 from .figures import log_metres, pyplot, save_figure
+from .run_cache import run_file
 from .stopping import StoppingPoint, stopping_point
 from .study import VARIANTS
 
@@ -43,14 +44,19 @@ MARGIN = 0.10  # the rule's margin: a validation minFDE at least 10 % lower
 
 class PatienceCheck(NamedTuple):
     """The check of one longer run: the earlier rule (``patience``) and what it does on the
-    run's curve, what the run kept, the relative change of the kept validation minFDE and the
-    verdict."""
+    run's curve, what the run kept and the verdict; `change` is the relative change of the
+    kept validation minFDE."""
 
     patience: int
     earlier_rule: StoppingPoint
     longer_run: StoppingPoint
-    change: float
     too_early: bool
+
+    @property
+    def change(self) -> float:
+        """The relative change of the kept validation minFDE, the longer run's against the
+        earlier rule's."""
+        return self.longer_run.val_fde / self.earlier_rule.val_fde - 1.0
 
 
 def patience_check(
@@ -67,9 +73,7 @@ def patience_check(
     )
     lower = longer.val_fde <= (1.0 - margin) * earlier.val_fde
     too_early = longer.epoch > earlier.trained_epochs and lower
-    return PatienceCheck(
-        patience, earlier, longer, longer.val_fde / earlier.val_fde - 1.0, too_early
-    )
+    return PatienceCheck(patience, earlier, longer, too_early)
 
 
 def superseded_rule(superseded: Path) -> dict[str, int]:
@@ -95,7 +99,7 @@ def patience_checks(
     checks = {}
     for variant in VARIANTS:
         for seed in seeds:
-            path = converged / f"{variant}-s{seed}.pt"
+            path = converged / run_file(variant, seed)
             if path.exists():
                 result = torch.load(path, weights_only=False)
                 checks[variant, seed] = patience_check(result, **rule)
@@ -151,13 +155,13 @@ def plot_every_pass(
     for axis in axes.flat[len(checks) :]:
         axis.set_visible(False)
     for axis, ((variant, seed), check) in zip(axes.flat, checks.items(), strict=False):
-        name = f"{variant}-s{seed}.pt"
+        name = run_file(variant, seed)
         runs = [  # label, cached run, colour, line style
             (f"{variant}, current rule", converged / name, "C0", "-"),
             (f"{variant}, patience {check.patience}", superseded / name, "C1", "--"),
         ]
         if variant != "0":
-            runs.append(("0, current rule", converged / f"0-s{seed}.pt", "C2", "-"))
+            runs.append(("0, current rule", converged / run_file("0", seed), "C2", "-"))
         for label, run, colour, style in runs:
             if not run.exists():
                 continue

@@ -22,6 +22,7 @@ from torch import Tensor
 from longtail_contrast.attributes import tail_subsets
 
 from .intervals import Change, paired_change
+from .run_cache import run_file
 
 __all__ = [
     "pooled_changes",
@@ -61,7 +62,7 @@ def pooled_metrics(
     """`pooled_errors` of several metrics at once, each scene's file read once."""
     parts: dict[str, list[Tensor]] = {metric: [] for metric in metrics}
     for scene in scenes:
-        path = out / scene / f"{variant}-s{seed}.pt"
+        path = out / scene / run_file(variant, seed)
         if not path.exists():
             return None
         result = torch.load(path, weights_only=False)

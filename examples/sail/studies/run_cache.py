@@ -9,13 +9,33 @@ from typing import Any
 
 import torch
 
-__all__ = ["UNFINISHED", "discard_progress", "is_cached", "last_epoch_kept", "save_result"]
+__all__ = [
+    "UNFINISHED",
+    "discard_progress",
+    "is_cached",
+    "last_epoch_kept",
+    "progress_path",
+    "run_file",
+    "save_result",
+    "store_run",
+]
 
 # the folder, beside a study's results, of the progress files of runs cut off part-way
 # (`stopping.train_keeping_best`): hidden, so that no glob of results reads them
 UNFINISHED = ".unfinished"
 # the budget's fields that only say when a run stops, not how it trains
 STOPPING_RULE = {"min_epochs", "patience"}
+
+
+def run_file(variant: str, seed: int) -> str:
+    """The name of one run's result file in a study's cache: ``VARIANT-sSEED.pt``."""
+    return f"{variant}-s{seed}.pt"
+
+
+def progress_path(folder: Path, variant: str, seed: int) -> Path:
+    """Where the run of ``variant`` and ``seed`` cached in ``folder`` keeps its progress until
+    it finishes."""
+    return folder / UNFINISHED / run_file(variant, seed)
 
 
 def save_result(result: dict[str, object], path: Path) -> None:
@@ -32,6 +52,13 @@ def discard_progress(progress: Path) -> None:
     progress.unlink(missing_ok=True)
     if progress.parent.is_dir() and not any(progress.parent.iterdir()):
         progress.parent.rmdir()
+
+
+def store_run(result: dict[str, object], folder: Path, variant: str, seed: int) -> None:
+    """Cache a finished run's ``result`` in ``folder`` (`save_result`) and only then delete its
+    progress file, so that a run cut off between the two resumes or is read, never lost."""
+    save_result(result, folder / run_file(variant, seed))
+    discard_progress(progress_path(folder, variant, seed))
 
 
 def is_cached(path: Path, budget: Any) -> bool:

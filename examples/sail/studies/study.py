@@ -33,7 +33,7 @@ from .curves import plot_curves
 from .figures import draw_forest, pyplot, save_figure
 from .intervals import Change, paired_changes
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
-from .run_cache import last_epoch_kept
+from .run_cache import last_epoch_kept, run_file
 from .selection import choose, selection_markdown, val_changes
 
 __all__ = [
@@ -330,7 +330,7 @@ def selected_epochs(
         kept, caps, last = [], set(), 0
         for folder in folders:
             for seed in seeds:
-                path = folder / f"{variant}-s{seed}.pt"
+                path = folder / run_file(variant, seed)
                 if path.exists():
                     result = torch.load(path, weights_only=False)
                     kept.append(int(result["epoch"]))
@@ -352,7 +352,7 @@ def synthetic_errors(
     errors: Errors = {}
     for variant in variants:
         for seed in seeds:
-            path = out / f"{variant}-s{seed}.pt"
+            path = out / run_file(variant, seed)
             if seed != heldout_seed and path.exists():
                 result = torch.load(path, weights_only=False)
                 errors.setdefault(variant, {})[seed] = {m: result[m] for m in ("ade", "fde")}
@@ -370,7 +370,7 @@ def synthetic_subsets(out: Path, heldout_seed: int) -> dict[str, dict[str, Tenso
         "world": label_subsets(baselines["labels"]),
         "cv": tail_subsets(baselines["cv1"][1], PERCENTS),
     }
-    heldout = out / f"0-s{heldout_seed}.pt"
+    heldout = out / run_file("0", heldout_seed)
     if heldout.exists():
         plain = torch.load(heldout, weights_only=False)["fde"]
         subsets["plain_heldout"] = tail_subsets(plain, PERCENTS)

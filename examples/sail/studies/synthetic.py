@@ -40,7 +40,7 @@ from ..model.errors import sample_errors
 from ..model.predictor import SAILConfig
 from ..training.config import TrainConfig
 from ..training.trainer import Trainer
-from .run_cache import UNFINISHED, discard_progress, is_cached, save_result
+from .run_cache import is_cached, progress_path, run_file, save_result, store_run
 from .stopping import train_keeping_best
 from .variants import TRAINED, with_variant
 
@@ -159,7 +159,7 @@ def run(
         (variant, seed)
         for seed in seeds
         for variant in variants
-        if not is_cached(out / f"{variant}-s{seed}.pt", budget)
+        if not is_cached(out / run_file(variant, seed), budget)
     ]
     if not wanted and (out / "baselines.pt").exists():
         return
@@ -196,7 +196,7 @@ def run(
                 patience=budget.patience,
                 refit_epochs=config.mode_refit_epochs,
                 label=f"synthetic {variant} seed {seed}: ",
-                progress=out / UNFINISHED / f"{variant}-s{seed}.pt",
+                progress=progress_path(out, variant, seed),
             )
         result = sample_errors(trainer.model, test)
         result |= kept | {
@@ -204,8 +204,7 @@ def run(
             "seconds": time.perf_counter() - start + float(kept.get("seconds_before_resume", 0.0)),
             "log": trainer.log,
         }
-        save_result(result, out / f"{variant}-s{seed}.pt")
-        discard_progress(out / UNFINISHED / f"{variant}-s{seed}.pt")
+        store_run(result, out, variant, seed)
         print(
             f"synthetic {variant} seed {seed}: test {float(result['ade'].mean()):.3f}/"
             f"{float(result['fde'].mean()):.3f} ({result['seconds']:.0f} s)",
