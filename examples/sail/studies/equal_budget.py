@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 from ..data.eth_ucy import SCENES
-from .run_cache import last_epoch_kept, run_file
+from .run_cache import last_epoch_kept, run_file, run_of
 
 __all__ = ["CHOICES", "choices_markdown", "equal_budget_markdown", "run_metrics"]
 
@@ -40,8 +40,7 @@ def run_metrics(path: Path) -> dict[str, float]:
 def _seeds(folder: Path, variant: str) -> set[int]:
     """The seeds of ``variant`` cached for every scene."""
     per_scene = [
-        {int(path.stem.split("-s")[1]) for path in (folder / scene).glob(f"{variant}-s*.pt")}
-        for scene in SCENES
+        {run_of(path)[1] for path in (folder / scene).glob(f"{variant}-s*.pt")} for scene in SCENES
     ]
     return set.intersection(*per_scene)
 

@@ -20,6 +20,7 @@ from longtail_contrast.metrics import long_tail_table
 
 from .figures import pyplot, save_figure
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
+from .run_cache import run_of
 from .variants import TRAINED
 
 BASELINES = ("cv1", "cv20")
@@ -40,9 +41,8 @@ def collect(out: Path, scenes: list[str]) -> list[dict[str, object]]:
         baselines = torch.load(folder / "baselines.pt", weights_only=False)
         runs: dict[tuple[str, int], dict[str, Tensor]] = {}
         for path in sorted(folder.glob("*-s*.pt")):
-            variant, seed = path.stem.rsplit("-s", 1)
             result = torch.load(path, weights_only=False)
-            runs[(variant, int(seed))] = {key: result[key] for key in COLUMNS if key in result}
+            runs[run_of(path)] = {key: result[key] for key in COLUMNS if key in result}
         seeds = sorted({seed for _, seed in runs} | {0})
         for seed in seeds:
             rankings = {"cv": baselines["cv1"][1]}

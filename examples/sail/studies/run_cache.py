@@ -16,6 +16,7 @@ __all__ = [
     "last_epoch_kept",
     "progress_path",
     "run_file",
+    "run_of",
     "save_result",
     "store_run",
 ]
@@ -30,6 +31,12 @@ STOPPING_RULE = {"min_epochs", "patience"}
 def run_file(variant: str, seed: int) -> str:
     """The name of one run's result file in a study's cache: ``VARIANT-sSEED.pt``."""
     return f"{variant}-s{seed}.pt"
+
+
+def run_of(path: Path) -> tuple[str, int]:
+    """The variant and seed of a result file named by `run_file`."""
+    variant, seed = path.stem.rsplit("-s", 1)
+    return variant, int(seed)
 
 
 def progress_path(folder: Path, variant: str, seed: int) -> Path:

@@ -7,7 +7,13 @@ from pathlib import Path
 
 import torch
 
-from examples.sail.studies.run_cache import UNFINISHED, progress_path, run_file, store_run
+from examples.sail.studies.run_cache import (
+    UNFINISHED,
+    progress_path,
+    run_file,
+    run_of,
+    store_run,
+)
 
 
 def test_store_run_saves_the_result_then_removes_only_its_own_progress(tmp_path: Path) -> None:
@@ -29,3 +35,8 @@ def test_store_run_saves_the_result_then_removes_only_its_own_progress(tmp_path:
 def test_store_run_without_a_progress_file(tmp_path: Path) -> None:
     store_run({"fde": torch.tensor([0.5])}, tmp_path / "eth", "Fp", 0)  # a run never cut off
     assert torch.load(tmp_path / "eth" / "Fp-s0.pt")["fde"].tolist() == [0.5]
+
+
+def test_run_of_reads_back_the_name_run_file_gives() -> None:
+    for variant, seed in (("0", 0), ("F", 12), ("Fp", 3), ("A", 1)):
+        assert run_of(Path("eth") / run_file(variant, seed)) == (variant, seed)
