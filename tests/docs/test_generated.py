@@ -96,7 +96,7 @@ def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     assert arguments[-2:] == ["--out", str(DOCS / "results")]
     study_main([*arguments[:-1], str(tmp_path)])
     names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
-    names += ("study_selection.md", "study_ablation.csv", "study_ablation.md")
+    names += ("study_selection.md", "study_ablation.csv", "study_ablation.md", "study_seeds.md")
     for name in (*names, "study_every_pass.md"):
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
 

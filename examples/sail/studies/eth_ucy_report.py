@@ -19,6 +19,7 @@ from torch import Tensor
 from longtail_contrast.metrics import long_tail_table
 
 from .figures import pyplot, save_figure
+from .intervals import percent_change
 from .pooled import pooled_changes, pooled_markdown, pooled_rankings
 from .run_cache import run_of
 from .variants import TRAINED
@@ -133,7 +134,7 @@ def paired_changes(
     %, one per seed that both have (negative is better)."""
     ours = seed_means(rows, scenes, "AVG", variant, ranking, subset)
     plain = seed_means(rows, scenes, "AVG", "0", ranking, subset)
-    return [100 * (ours[s][1] - plain[s][1]) / plain[s][1] for s in ours if s in plain]
+    return [percent_change(ours[s][1], plain[s][1]) for s in ours if s in plain]
 
 
 def gain_table(rows: list[dict[str, object]], scenes: list[str]) -> str:

@@ -18,13 +18,14 @@ pairing of the two errors of a window is kept).
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import NamedTuple
+from typing import NamedTuple, TypeVar
 
 import torch
 from torch import Tensor
 
-__all__ = ["Change", "paired_change", "paired_changes"]
+__all__ = ["Change", "paired_change", "paired_changes", "percent_change"]
 
+Mean = TypeVar("Mean", float, Tensor)
 _CHUNK = 64  # bootstrap draws per batch: (64, S, |T|) indices at a time
 
 
@@ -36,9 +37,15 @@ class Change(NamedTuple):
     high: float
 
 
+def percent_change(ours: Mean, plain: Mean) -> Mean:
+    r"""$\Delta_s$ of the module docstring from the two mean errors (floats, or tensors of
+    any shape, elementwise), in %."""
+    return 100 * (ours - plain) / plain
+
+
 def _change(ours: Tensor, plain: Tensor) -> Tensor:
     """``(..., W)`` errors → ``(...)`` changes of the mean, in %."""
-    return 100 * (ours.mean(dim=-1) - plain.mean(dim=-1)) / plain.mean(dim=-1)
+    return percent_change(ours.mean(dim=-1), plain.mean(dim=-1))
 
 
 def paired_change(

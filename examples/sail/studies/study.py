@@ -32,6 +32,7 @@ from ..data.eth_ucy import SCENES
 from .curves import plot_curves
 from .figures import draw_forest, pyplot, save_figure
 from .intervals import Change, paired_changes
+from .per_seed import Means, eth_ucy_means, seed_markdown, world_means
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
 from .run_cache import last_epoch_kept, run_file
 from .selection import choose, selection_markdown, val_changes
@@ -451,6 +452,12 @@ def main(argv: list[str] | None = None) -> None:
         panels["generated world"] = args.synthetic_converged
         world = selected_epochs([args.synthetic_converged], seeds, (*VARIANTS, *ABLATED))
         epochs += "\n### Converged budget, generated world\n\n" + world
+    per_seed: dict[str, Means] = {}
+    if args.eth_ucy_converged is not None:
+        per_seed[DATASET_NAMES["eth_ucy"]] = eth_ucy_means(converged, list(SCENES), seeds)
+    if args.synthetic_converged is not None:
+        per_seed[DATASET_NAMES["synthetic"]] = world_means(args.synthetic_converged, seeds)
+    (args.out / "study_seeds.md").write_text(seed_markdown(per_seed))
     curves = plot_curves(panels, args.out / "study_curves.png", seeds=seeds)
     if curves is not None:
         print(f"wrote {curves}")
