@@ -1,7 +1,8 @@
 """The multi-process tests' harness: spawn a scenario on gloo ranks, compare bit for bit.
 
-The workers live in ``_dist_workers.py`` (spawned children import them by name); the
-single-process references are computed in the parent tests, from the same seeds.
+The workers live in ``_dist_workers.py`` and ``_dist_efc_workers.py`` (spawned children import
+them by name); the single-process references are computed in the parent tests, from the same
+seeds.
 """
 
 from __future__ import annotations

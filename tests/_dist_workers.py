@@ -2,8 +2,9 @@
 
 Each scenario runs in ``WORLD_SIZE`` processes started with the ``spawn`` method (a forked child
 hangs on this machine once the parent ran threaded torch/faiss code) over the gloo backend. The
-children import this module by name, so everything they run lives here. A worker returns a dict
-of tensors and plain values; `entry` saves it with ``torch.save`` for the parent test to load.
+children import this module by name, so everything they run lives here, the EFC scenarios in
+``_dist_efc_workers.py``. A worker returns a dict of tensors and plain values; `entry` saves it
+with ``torch.save`` for the parent test to load.
 
 The batches are generated from ``(scenario seed, rank, step)`` by the functions below, so the
 parent regenerates exactly what every rank saw and feeds the concatenation, in rank order, to a
@@ -15,13 +16,13 @@ from __future__ import annotations
 
 import gc
 import os
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import timedelta
 from typing import Any
 
 import torch
 import torch.distributed as dist
-from _blobs import EFC_BUFFERS
 
 WORLD_SIZE = 2
 COLLECTIVE_TIMEOUT_S = 60
@@ -42,7 +43,7 @@ def entry(
         timeout=timedelta(seconds=COLLECTIVE_TIMEOUT_S),
     )
     try:
-        result = globals()[worker_name](rank, *args)
+        result = _worker(worker_name)(rank, *args)
     finally:
         # a DistributedDataParallel left in a reference cycle would otherwise be freed at
         # interpreter exit, after the process group, and abort the process now and then
@@ -51,7 +52,14 @@ def entry(
     torch.save(result, os.path.join(out_dir, f"rank{rank}.pt"))
 
 
-def _generator(*seed: int) -> torch.Generator:
+def _worker(name: str) -> Callable[..., dict[str, Any]]:
+    """The worker function ``name``, of this module or of ``_dist_efc_workers.py``."""
+    import _dist_efc_workers  # it imports this module: not at this module's top
+
+    return globals().get(name) or getattr(_dist_efc_workers, name)
+
+
+def seeded_generator(*seed: int) -> torch.Generator:
     value = 0
     for part in seed:
         value = value * 1_000_003 + int(part)
@@ -86,7 +94,7 @@ def amcl_batch(rank: int, step: int, batch: int, dim: int, seed: int) -> AMCLBat
     Dataset indices are disjoint between ranks (``rank + WORLD_SIZE * j``, like a
     ``DistributedSampler``) and repeat across steps, so stale same-index keys are in the queue.
     """
-    generator = _generator(seed, rank, step)
+    generator = seeded_generator(seed, rank, step)
     query = 2.0 * torch.randn(batch, dim, generator=generator)
     key = query + 2.0 * torch.randn(batch, dim, generator=generator)  # a noisy positive view
     local = torch.randperm(6, generator=generator)[:batch]
@@ -167,7 +175,7 @@ def grad_model() -> torch.nn.Module:
 
 def grad_model_batch(rank: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Inputs, keys and indices of rank ``rank`` for the DDP step."""
-    generator = _generator(GRAD_SEED, rank, 1000)
+    generator = seeded_generator(GRAD_SEED, rank, 1000)
     inputs = torch.randn(GRAD_BATCH, GRAD_IN_FEATURES, generator=generator)
     keys = torch.randn(GRAD_BATCH, AMCL_DIM, generator=generator)
     indices = rank + WORLD_SIZE * torch.randperm(6, generator=generator)[:GRAD_BATCH]
@@ -204,159 +212,6 @@ def grad_worker(rank: int) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------------------------
-# EFC: bank, clustering and labels (scenario b)
-# --------------------------------------------------------------------------------------------
-
-EFC_NUM_SAMPLES = 44  # indices 40..43 are never seen
-EFC_DIM = 4
-EFC_CLUSTERS = 3
-EFC_EPOCHS = 5  # warm-up 1, every 1: re-clusters at epochs 1..4
-EFC_SEED = 5
-EFC_MOVED = (0, 1, 2)  # these samples change blob from epoch 3 on
-EFC_CENTERS = torch.tensor(
-    [[6.0, 0.0, 0.0, 0.0], [0.0, 6.0, 0.0, 0.0], [0.0, 0.0, 6.0, 0.0]], dtype=torch.float32
-)
-# Two update calls per epoch; rank 1's second call shares 20..23 with rank 0's second call (rank
-# 1's rows must win) and holds 35 twice (its last row must win). Batch sizes differ per rank.
-EFC_CALL_INDICES = (
-    (list(range(0, 14)), list(range(24, 34))),
-    (list(range(14, 24)), [20, 21, 22, 23, 34, 35, 36, 37, 38, 39, 35]),
-)
-
-
-def efc_blob(index: torch.Tensor, epoch: int) -> torch.Tensor:
-    """Ground-truth blob of each sample at ``epoch``."""
-    blob = index % EFC_CLUSTERS
-    if epoch >= 3:
-        moved = torch.isin(index, torch.tensor(EFC_MOVED))
-        blob = torch.where(moved, (blob + 1) % EFC_CLUSTERS, blob)
-    return blob
-
-
-def efc_batch(rank: int, epoch: int, call: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Features and indices rank ``rank`` writes in update call ``call`` of ``epoch``."""
-    indices = torch.tensor(EFC_CALL_INDICES[rank][call], dtype=torch.long)
-    generator = _generator(EFC_SEED, rank, epoch, call)
-    noise = 0.1 * torch.randn(indices.shape[0], EFC_DIM, generator=generator)
-    return EFC_CENTERS[efc_blob(indices, epoch)] + noise, indices
-
-
-def make_efc(backend: str) -> Any:
-    """Every rank holds the whole bank and rank 0 clusters it (``sharded=False``)."""
-    from longtail_contrast.clustering import EvolvingFeatureClustering
-
-    return EvolvingFeatureClustering(
-        EFC_NUM_SAMPLES,
-        EFC_DIM,
-        num_clusters=EFC_CLUSTERS,
-        warmup_epochs=1,
-        recluster_every=1,
-        backend=backend,
-        niter=20,
-        seed=0,
-        sharded=False,
-    )
-
-
-def efc_snapshot(efc: Any) -> dict[str, Any]:
-    return {
-        "buffers": {name: getattr(efc, name).clone() for name in EFC_BUFFERS},
-        "state_dict": {name: value.clone() for name, value in efc.state_dict().items()},
-        "labels": efc.labels(torch.arange(efc.num_samples)).clone(),
-    }
-
-
-def efc_worker(rank: int, backends: tuple[str, ...]) -> dict[str, Any]:
-    """Each backend in turn (one spawn for all): `efc_run` of this rank."""
-    return {backend: efc_run(rank, backend) for backend in backends}
-
-
-def efc_run(rank: int, backend: str) -> dict[str, Any]:
-    """Update the bank with this rank's data and re-cluster, epoch after epoch."""
-    if backend == "faiss":
-        import faiss
-
-        faiss.omp_set_num_threads(1)
-    efc = make_efc(backend)
-    epochs = []
-    for epoch in range(EFC_EPOCHS):
-        for call in range(len(EFC_CALL_INDICES[rank])):
-            efc.update(*efc_batch(rank, epoch, call))
-        clustered = efc.recluster_if_due(epoch)
-        epochs.append({"clustered": bool(clustered), **efc_snapshot(efc)})
-    return {"epochs": epochs}
-
-
-# --------------------------------------------------------------------------------------------
-# EFC with a sharded bank: distributed k-means on 2 and 4 ranks (scenario e)
-# --------------------------------------------------------------------------------------------
-
-SHARD_NUM_SAMPLES = 50  # blocks of 25 (2 ranks) or 13 (4 ranks); rows 39.. are never written
-SHARD_WRITTEN = 39  # so the last block of 4 ranks, [39, 50), never holds a seen row
-SHARD_EPOCHS = 4  # warm-up 1, every 1: clusters at epochs 1..3
-SHARD_CALLS = 6  # update calls per epoch
-SHARD_BATCH = (7, 3, 0, 5)  # rows per call of each rank: uneven, and rank 2 writes none
-SHARD_SETTINGS = {  # world size -> the bank's dtype and k-means restarts
-    2: {"bank_dtype": torch.float32, "n_init": 1},
-    4: {"bank_dtype": torch.float16, "n_init": 2},
-}
-
-
-def shard_batch(world: int, rank: int, epoch: int, call: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Features and indices rank ``rank`` of ``world`` writes in call ``call`` of ``epoch``:
-    indices drawn with repetition, so duplicates occur within a rank and across ranks."""
-    generator = _generator(61, world, rank, epoch, call)
-    indices = torch.randint(SHARD_WRITTEN, (SHARD_BATCH[rank],), generator=generator)
-    noise = 0.3 * torch.randn(indices.shape[0], EFC_DIM, generator=generator)
-    return EFC_CENTERS[efc_blob(indices, epoch)] + noise, indices
-
-
-def make_sharded_efc(world: int, sharded: bool | None = None, backend: str = "auto") -> Any:
-    """EFC with the defaults under torch.distributed (sharded, backend "auto" = torch)."""
-    from longtail_contrast.clustering import EvolvingFeatureClustering
-
-    return EvolvingFeatureClustering(
-        SHARD_NUM_SAMPLES, EFC_DIM, num_clusters=EFC_CLUSTERS, warmup_epochs=1, recluster_every=1,
-        seed=3, sharded=sharded, backend=backend, **SHARD_SETTINGS[world],
-    )  # fmt: skip
-
-
-def shard_worker(rank: int, world: int) -> dict[str, Any]:
-    """Train the schedule, then a checkpoint round trip and a load of another rank's state."""
-    efc = make_sharded_efc(world)
-    epochs = []
-    for epoch in range(SHARD_EPOCHS):
-        for call in range(SHARD_CALLS):
-            efc.update(*shard_batch(world, rank, epoch, call))
-        clustered = efc.recluster_if_due(epoch)
-        epochs.append({"clustered": bool(clustered), **efc_snapshot(efc)})
-    state = {name: value.clone() for name, value in efc.state_dict().items()}
-    restored = make_sharded_efc(world)
-    restored.load_state_dict(state)
-    other = {name: value.clone() for name, value in state.items()}
-    other["shard_layout"] = torch.tensor([(rank + 1) % world, world])
-    try:
-        make_sharded_efc(world).load_state_dict(other)
-        other_rank_error = ""
-    except RuntimeError as error:
-        other_rank_error = str(error)
-    try:
-        make_sharded_efc(world, backend="faiss")
-        faiss_error = ""
-    except ValueError as error:
-        faiss_error = str(error)
-    return {
-        "faiss_error": faiss_error,
-        "epochs": epochs,
-        "shard": (efc.shard_start, efc.bank.shape[0]),
-        "bank_bytes": efc.bank.numel() * efc.bank.element_size(),
-        "state": state,
-        "restored": {name: value.clone() for name, value in restored.state_dict().items()},
-        "other_rank_error": other_rank_error,
-    }
-
-
-# --------------------------------------------------------------------------------------------
 # Helpers of longtail_contrast.distributed (scenario d)
 # --------------------------------------------------------------------------------------------
 
@@ -375,7 +230,7 @@ def helper_lengths() -> tuple[int, ...]:
 
 def helper_upstream(rank: int, total: int) -> torch.Tensor:
     """The gradient rank ``rank``'s loss sends into the gathered tensor (differs per rank)."""
-    return torch.randn(total, HELPER_WIDTH, generator=_generator(31, rank))
+    return torch.randn(total, HELPER_WIDTH, generator=seeded_generator(31, rank))
 
 
 def helpers_worker(rank: int) -> dict[str, Any]:
@@ -417,7 +272,7 @@ OBJECTIVE_AGENTS = 6
 
 def objective_batch(rank: int, step: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Histories, their views and attributes of one rank's step."""
-    generator = _generator(47, rank, step)
+    generator = seeded_generator(47, rank, step)
     history = torch.randn(OBJECTIVE_AGENTS, 4, generator=generator)
     view = history + 0.05 * torch.randn(OBJECTIVE_AGENTS, 4, generator=generator)
     return history, view, torch.randn(OBJECTIVE_AGENTS, 3, generator=generator)
@@ -476,29 +331,3 @@ def objective_ddp_worker(rank: int) -> dict[str, Any]:
         "encoder": net.encoder[0].weight.detach().clone(),
         "heads": next(net.objective.attribute_heads.parameters()).detach().clone(),
     }
-
-
-# ---------------------------------------------------------------- k-means++ seeding, sharded
-
-
-SEEDING_SIZES = (3, 4000)  # rank 0 holds a few points, rank 1 almost all of them
-
-
-def seeding_points() -> torch.Tensor:
-    """Long-tailed blobs, the global rows in rank order."""
-    generator = _generator(11)
-    total = sum(SEEDING_SIZES)
-    centres = 6 * torch.randn(5, 8, generator=generator)
-    shares = torch.tensor([2.0**-c for c in range(5)])
-    truth = torch.multinomial(shares, total, replacement=True, generator=generator)
-    return centres[truth] + torch.randn(total, 8, generator=generator)
-
-
-def seeding_worker(rank: int) -> dict[str, Any]:
-    from longtail_contrast.kmeans import Points, seed_centroids
-
-    rows = seeding_points()
-    start = sum(SEEDING_SIZES[:rank])
-    block = rows[start : start + SEEDING_SIZES[rank]]
-    points = Points(block, sharded=True)
-    return {"centroids": seed_centroids(points, 5, torch.Generator().manual_seed(7))}

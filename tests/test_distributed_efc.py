@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import _dist_workers as workers
+import _dist_efc_workers as workers
 import pytest
 import torch
 from _dist_harness import WORLD, assert_identical, identical, spawn
