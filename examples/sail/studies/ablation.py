@@ -51,10 +51,15 @@ def ablation_rows(
 ) -> list[dict[str, object]]:
     """The rows of every cached ablation of the generated world's converged cache ``out``,
     `study.COLUMNS` and ``reference`` (`F`): each of A–E under every ranking of
-    `study.synthetic_subsets`, over the seeds it shares with `F` (none without them)."""
+    `study.synthetic_subsets`, over the seeds it shares with `F` (none without them), and `F`
+    itself over the seeds that some ablation was run on, so that its minFDE is the one the
+    changes are measured from once every ablation has the same seeds."""
     if not (out / "baselines.pt").exists():
         return []
     errors = synthetic_errors(out, heldout_seed, seeds, (REFERENCE, *ABLATED))
+    ablated = {seed for variant in ABLATED for seed in errors.get(variant, {})}
+    full = errors.get(REFERENCE, {})
+    errors[REFERENCE] = {seed: full[seed] for seed in sorted(ablated & set(full))}
     subsets = synthetic_subsets(out, heldout_seed)
     rows = study_rows(
         "synthetic", errors, subsets, budget=CONVERGED, reference=REFERENCE, resamples=resamples

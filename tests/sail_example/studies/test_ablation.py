@@ -33,16 +33,16 @@ def literal_change(ours: torch.Tensor, reference: torch.Tensor, mask: torch.Tens
 
 def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -> None:
     generator = torch.Generator().manual_seed(1)
-    full = {s: torch.rand(len(LABELS), generator=generator) + 0.2 for s in (0, 1)}
+    full = {s: torch.rand(len(LABELS), generator=generator) + 0.2 for s in (0, 1, 2)}
     brakes = torch.tensor([label == "hard_brake" for label in LABELS])
     noisy = full[0] * (1 + 0.3 * torch.rand(len(LABELS), generator=generator))
     fake_world(
         tmp_path,
         {
             "F": full,
-            "A": {s: 1.1 * f for s, f in full.items()},  # 10 % worse everywhere, both seeds
+            "A": {s: 1.1 * full[s] for s in (0, 1)},  # 10 % worse everywhere, two seeds
             "B": {0: noisy},  # one seed shared with F
-            "E": {s: torch.where(brakes, 2 * f, f) for s, f in full.items()},
+            "E": {s: torch.where(brakes, 2 * full[s], full[s]) for s in (0, 1)},
             "C": {3: full[0]},  # no seed of F: not compared
             "0": {0: full[0]},  # not an ablation: not read
         },
@@ -53,6 +53,10 @@ def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -
     cell = {(r["variant"], r["ranking"], r["subset"]): r for r in rows}
     assert {r["ranking"] for r in rows} == {"world", "cv"}  # no held-out variant 0 cached
     assert cell["F", "world", "All"]["change_pct"] == 0.0
+    # F is read over the seeds its ablations ran on (0 and 1), not over its own seed 2 too
+    f_all = cell["F", "world", "All"]
+    assert f_all["n_seeds"] == 2
+    assert abs(f_all["minFDE"] - (float(full[0].mean()) + float(full[1].mean())) / 2) < 1e-6
     for subset in ("hard_brake", "near_miss", "Rest", "All"):
         a = cell["A", "world", subset]
         assert abs(a["change_pct"] - 10.0) < 1e-4 and a["n_seeds"] == 2
@@ -71,6 +75,7 @@ def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -
         "| Variant | Removed | Seeds | hard_brake (12) | near_miss (8) | Top 1% by `cv` (2) "
         "| All (200) |"
     )
+    assert "| `F` | nothing | 2 | " in table
     a_row = "| `A` | AGTA (a random augmentation instead) | 2 | **+10.0 % [+10.0, +10.0]** |"
     assert a_row in table
     assert "| `E` | FDCL | 2 | **+100.0 % [+100.0, +100.0]** | +0.0 % [+0.0, +0.0] |" in table
