@@ -81,8 +81,9 @@ def ablation_columns(rows: list[dict[str, object]]) -> list[tuple[str, str]]:
 def ablation_markdown(rows: list[dict[str, object]]) -> str:
     """One table: `F`'s minFDE (m) on each column of `ablation_columns`, then a row per
     ablation with its change against `F` (%) and the 95 % interval, in bold where the interval
-    lies entirely above 0 (the removed part lowered the error); below it `plot_ablation`'s
-    figure, ``study_ablation.png`` beside it."""
+    lies entirely above 0 (the removed part lowered the error) and in italics where it lies
+    entirely below 0 (the removed part raised it); below it `plot_ablation`'s figure,
+    ``study_ablation.png`` beside it."""
     if not rows:
         return "No ablation run is cached yet.\n"
     columns = ablation_columns(rows)
@@ -107,7 +108,11 @@ def ablation_markdown(rows: list[dict[str, object]]) -> str:
         for ranking, subset in columns:
             v = cell[variant, ranking, subset]
             figure = f"{v['change_pct']:+.1f} % [{v['ci_low_pct']:+.1f}, {v['ci_high_pct']:+.1f}]"
-            texts.append(f"**{figure}**" if float(v["ci_low_pct"]) > 0 else figure)
+            if float(v["ci_low_pct"]) > 0:
+                figure = f"**{figure}**"
+            elif float(v["ci_high_pct"]) < 0:
+                figure = f"*{figure}*"
+            texts.append(figure)
         seeds = cell[variant, first[0], first[1]]["n_seeds"]
         lines.append(f"| `{variant}` | {PARTS[variant]} | {seeds} | " + " | ".join(texts) + " |")
     lines += ["", "![The ablation's changes against F with their intervals](study_ablation.png)"]

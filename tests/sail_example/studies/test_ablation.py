@@ -42,13 +42,14 @@ def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -
             "F": full,
             "A": {s: 1.1 * full[s] for s in (0, 1)},  # 10 % worse everywhere, two seeds
             "B": {0: noisy},  # one seed shared with F
+            "D": {s: 0.8 * full[s] for s in (0, 1)},  # 20 % better everywhere
             "E": {s: torch.where(brakes, 2 * full[s], full[s]) for s in (0, 1)},
             "C": {3: full[0]},  # no seed of F: not compared
             "0": {0: full[0]},  # not an ablation: not read
         },
     )
     rows = ablation_rows(tmp_path, heldout_seed=5, seeds=[0, 1, 2, 3], resamples=200)
-    assert {r["variant"] for r in rows} == {"F", "A", "B", "E"}
+    assert {r["variant"] for r in rows} == {"F", "A", "B", "D", "E"}
     assert all(r["reference"] == "F" and r["budget"] == "converged" for r in rows)
     cell = {(r["variant"], r["ranking"], r["subset"]): r for r in rows}
     assert {r["ranking"] for r in rows} == {"world", "cv"}  # no held-out variant 0 cached
@@ -79,7 +80,9 @@ def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -
     a_row = "| `A` | AGTA (a random augmentation instead) | 2 | **+10.0 % [+10.0, +10.0]** |"
     assert a_row in table
     assert "| `E` | FDCL | 2 | **+100.0 % [+100.0, +100.0]** | +0.0 % [+0.0, +0.0] |" in table
-    assert table.index("| `A`") < table.index("| `B`") < table.index("| `E`")
+    d_row = "| `D` | EFC (clusters fixed after the warm-up) | 2 | *-20.0 % [-20.0, -20.0]* |"
+    assert d_row in table  # the removed part raised the error: in italics
+    assert table.index("| `A`") < table.index("| `B`") < table.index("| `D`") < table.index("| `E`")
     written = write_ablation(rows, tmp_path / "docs")
     with open(written[0], newline="") as file:
         saved = list(csv.DictReader(file))
