@@ -20,6 +20,7 @@ from .figures import draw_forest, pyplot, save_figure
 from .study import (
     COLUMNS,
     CONVERGED,
+    change_text,
     study_rows,
     synthetic_errors,
     synthetic_subsets,
@@ -107,7 +108,7 @@ def ablation_markdown(rows: list[dict[str, object]]) -> str:
         texts = []
         for ranking, subset in columns:
             v = cell[variant, ranking, subset]
-            figure = f"{v['change_pct']:+.1f} % [{v['ci_low_pct']:+.1f}, {v['ci_high_pct']:+.1f}]"
+            figure = change_text(v)
             if float(v["ci_low_pct"]) > 0:
                 figure = f"**{figure}**"
             elif float(v["ci_high_pct"]) < 0:

@@ -39,6 +39,7 @@ from .selection import choose, selection_markdown, val_changes
 
 __all__ = [
     "COLUMNS",
+    "change_text",
     "eth_ucy_errors",
     "headline_markdown",
     "study_markdown",
@@ -127,13 +128,15 @@ def study_rows(
     return rows
 
 
+def change_text(row: dict[str, object]) -> str:
+    """A row's change of minFDE and its 95 % interval, ``"+1.2 % [-0.4, +2.8]"``."""
+    return f"{row['change_pct']:+.1f} % [{row['ci_low_pct']:+.1f}, {row['ci_high_pct']:+.1f}]"
+
+
 def _cell(row: dict[str, object]) -> str:
     if row["variant"] == "0":
         return f"{row['minFDE']:.3f}"
-    return (
-        f"{row['minFDE']:.3f} ({row['change_pct']:+.1f} % "
-        f"[{row['ci_low_pct']:+.1f}, {row['ci_high_pct']:+.1f}])"
-    )
+    return f"{row['minFDE']:.3f} ({change_text(row)})"
 
 
 def study_markdown(rows: list[dict[str, object]]) -> str:
@@ -231,9 +234,7 @@ def headline_markdown(rows: list[dict[str, object]]) -> str:
             text = []
             for ranking, subset, _ in columns:
                 v = cell[variant, ranking, subset]
-                figure = (
-                    f"{v['change_pct']:+.1f} % [{v['ci_low_pct']:+.1f}, {v['ci_high_pct']:+.1f}]"
-                )
+                figure = change_text(v)
                 text.append(f"**{figure}**" if float(v["ci_high_pct"]) < 0 else figure)
             lines.append(f"| `{variant}` | {seeds} | " + " | ".join(text) + " |")
         lines.append("")
