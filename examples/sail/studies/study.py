@@ -322,12 +322,17 @@ def selected_epochs(
 ) -> str:
     """A Markdown table of the epochs the validation kept, per variant: the runs' cap (their
     budget's epochs), how often each epoch was kept over the runs cached as
-    ``FOLDER/VARIANT-sSEED.pt``, and the share of runs that kept the last."""
+    ``FOLDER/VARIANT-sSEED.pt``, and the share of runs that kept the last; where two variants
+    or more have runs, a last row ``all`` over every run, the share the converged criterion
+    reads."""
     folders = list(folders)
     lines = [
         "| Variant | Runs | Cap | Kept epoch: runs | Kept the last epoch |",
         "| --- | --- | --- | --- | --- |",
     ]
+    every_kept: list[int] = []
+    every_cap: set[int] = set()
+    every_last, with_runs = 0, 0
     for variant in variants:
         kept, caps, last = [], set(), 0
         for folder in folders:
@@ -339,11 +344,23 @@ def selected_epochs(
                     caps.add(int(result["budget"]["epochs"]))
                     last += last_epoch_kept(result)
         if kept:
-            counts = ", ".join(f"{e}: {kept.count(e)}" for e in sorted(set(kept)))
-            cap = ", ".join(str(c) for c in sorted(caps))
-            share = f"{100 * last / len(kept):.0f} %"
-            lines.append(f"| {variant} | {len(kept)} | {cap} | {counts} | {share} |")
+            lines.append(_epochs_row(variant, kept, caps, last))
+            every_kept += kept
+            every_cap |= caps
+            every_last += last
+            with_runs += 1
+    if with_runs > 1:
+        lines.append(_epochs_row("all", every_kept, every_cap, every_last))
     return "\n".join(lines) + "\n"
+
+
+def _epochs_row(name: str, kept: list[int], caps: set[int], last: int) -> str:
+    """One row of `selected_epochs`: ``kept`` the epochs its runs kept, ``last`` how many of
+    them kept the last epoch of their cap."""
+    counts = ", ".join(f"{e}: {kept.count(e)}" for e in sorted(set(kept)))
+    cap = ", ".join(str(c) for c in sorted(caps))
+    share = f"{100 * last / len(kept):.0f} %"
+    return f"| {name} | {len(kept)} | {cap} | {counts} | {share} |"
 
 
 def synthetic_errors(

@@ -171,6 +171,13 @@ def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
         save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
     table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("F",))
     assert "| F | 2 | 8 | 3: 1, 8: 1 | 50 % |" in table
+    assert "| all |" not in table  # one variant: its own row is the total
+    for scene, epoch in (("eth", 8), ("hotel", 5)):
+        path = tmp_path / scene / "0-s0.pt"
+        save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
+    table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("0", "F"))
+    assert table.splitlines()[-2:] == ["| F | 2 | 8 | 3: 1, 8: 1 | 50 % |",
+                                       "| all | 4 | 8 | 3: 1, 5: 1, 8: 2 | 50 % |"]  # fmt: skip
 
 
 def test_the_tables_say_when_their_rows_average_over_different_seeds() -> None:
