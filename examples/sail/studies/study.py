@@ -326,13 +326,7 @@ def selected_epochs(
     or more have runs, a last row ``all`` over every run, the share the converged criterion
     reads."""
     folders = list(folders)
-    lines = [
-        "| Variant | Runs | Cap | Kept epoch: runs | Kept the last epoch |",
-        "| --- | --- | --- | --- | --- |",
-    ]
-    every_kept: list[int] = []
-    every_cap: set[int] = set()
-    every_last, with_runs = 0, 0
+    rows: list[tuple[str, list[int], set[int], int]] = []
     for variant in variants:
         kept, caps, last = [], set(), 0
         for folder in folders:
@@ -344,13 +338,16 @@ def selected_epochs(
                     caps.add(int(result["budget"]["epochs"]))
                     last += last_epoch_kept(result)
         if kept:
-            lines.append(_epochs_row(variant, kept, caps, last))
-            every_kept += kept
-            every_cap |= caps
-            every_last += last
-            with_runs += 1
-    if with_runs > 1:
-        lines.append(_epochs_row("all", every_kept, every_cap, every_last))
+            rows.append((variant, kept, caps, last))
+    if len(rows) > 1:
+        every_kept = [epoch for _, kept, _, _ in rows for epoch in kept]
+        every_cap = set().union(*(caps for _, _, caps, _ in rows))
+        rows.append(("all", every_kept, every_cap, sum(last for *_, last in rows)))
+    lines = [
+        "| Variant | Runs | Cap | Kept epoch: runs | Kept the last epoch |",
+        "| --- | --- | --- | --- | --- |",
+        *(_epochs_row(*row) for row in rows),
+    ]
     return "\n".join(lines) + "\n"
 
 
