@@ -14,6 +14,7 @@ tables() {
     .venv/bin/python -m examples.sail study --eth-ucy results/eth_ucy_modes \
         --synthetic results/synthetic --eth-ucy-converged results/eth_ucy_converged \
         --synthetic-converged results/synthetic_converged \
+        --synthetic-earlier-cap results/synthetic_converged_cap48 \
         --synthetic-superseded results/synthetic_converged_patience6 --out docs/results
 }
 

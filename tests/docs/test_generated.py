@@ -97,7 +97,10 @@ def test_the_study_tables_are_the_committed_runs(tmp_path: Path) -> None:
     study_main([*arguments[:-1], str(tmp_path)])
     names = ("study.csv", "study_tables.md", "study_headline.md", "study_epochs.md")
     names += ("study_selection.md", "study_ablation.csv", "study_ablation.md", "study_seeds.md")
-    for name in (*names, "study_every_pass.md"):
+    names += ("study_every_pass.md", "study_ablation_cap_48.csv", "study_ablation_cap_48.md")
+    written = sorted(p.name for p in tmp_path.iterdir() if p.suffix in (".md", ".csv"))
+    assert set(names) <= set(written)
+    for name in written:  # every text file the command writes is the committed one
         assert (tmp_path / name).read_text() == (DOCS / "results" / name).read_text(), name
 
 
@@ -148,10 +151,10 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     assert converged.samples_per_epoch is None and "one whole pass" in study
     assert (converged.warmup_epochs, converged.recluster_every) == (2, 1)  # 24·10/120, 24·5/120
     world = SyntheticBudget.converged()
-    assert (world.epochs, world.warmup_epochs, world.recluster_every) == (48, 4, 2)
+    assert (world.epochs, world.warmup_epochs, world.recluster_every) == (96, 8, 4)
     assert world.min_epochs == converged.min_epochs and world.patience == world.epochs
     words = " ".join(study.split())
-    assert "every one of 48 passes (warm-up 4, re-clustering every 2)" in words
+    assert "every one of 96 passes (warm-up 8, re-clustering every 4)" in words
     script = (ROOT / "scripts" / "study.sh").read_text()
     assert "--variants A B C D E --seeds 0 1 2\n" in script and "3 seeds each" in study
     # the every-pass check (every_pass.py): the rule the page fixes in words, with the
@@ -163,7 +166,11 @@ def test_the_protocols_quoted_on_the_study_pages_are_the_code() -> None:
     superseded = torch.load(
         ROOT / "results" / "synthetic_converged_patience6" / "F-s1.pt", weights_only=False
     )["budget"]
-    assert superseded["patience"] == 6 and superseded["epochs"] == world.epochs
+    from examples.sail.studies.study import shared_cap
+
+    earlier_cap = shared_cap(ROOT / "results" / "synthetic_converged_cap48")
+    assert superseded["patience"] == 6 and superseded["epochs"] == earlier_cap == 48
+    assert f"those of the cap of {earlier_cap} " in words and "Cap 48 budget" in words
     assert (
         f"a validation minFDE at least {100 * MARGIN:.0f} % below the one that patience keeps, "
         f"a patience of {superseded['patience']} stops the world's runs too early" in words

@@ -1,7 +1,8 @@
 """Which part moves the tail: the paper's Table 8 rows A–E against full SAIL, `F`.
 
 ``python -m examples.sail study ... --synthetic-converged results/synthetic_converged`` writes
-``study_ablation.csv`` and ``study_ablation.md`` beside the study's other tables.
+``study_ablation.csv``, ``study_ablation.md`` and its plot beside the study's other tables, and
+``--synthetic-earlier-cap`` the same of that cap's runs as ``study_ablation_cap_N.*``.
 
 Each of A–E is `F` with one part removed, with the paper's own fallbacks (`variants.SETTINGS`):
 A draws one augmentation at random from the same pool instead of the attribute-guided policy,
@@ -48,10 +49,15 @@ REFERENCE = "F"
 
 
 def ablation_rows(
-    out: Path, heldout_seed: int, seeds: list[int], *, resamples: int = 2000
+    out: Path,
+    heldout_seed: int,
+    seeds: list[int],
+    *,
+    budget: str = CONVERGED,
+    resamples: int = 2000,
 ) -> list[dict[str, object]]:
-    """The rows of every cached ablation of the generated world's converged cache ``out``,
-    `study.COLUMNS` and ``reference`` (`F`): each of A–E under every ranking of
+    """The rows of every cached ablation of the generated world's cache ``out`` (its runs of
+    ``budget``), `study.COLUMNS` and ``reference`` (`F`): each of A–E under every ranking of
     `study.synthetic_subsets`, over the seeds it shares with `F` (none without them), and `F`
     itself over the seeds that some ablation was run on, so that its minFDE is the one the
     changes are measured from once every ablation has the same seeds."""
@@ -63,7 +69,7 @@ def ablation_rows(
     errors[REFERENCE] = {seed: full[seed] for seed in sorted(ablated & set(full))}
     subsets = synthetic_subsets(out, heldout_seed)
     rows = study_rows(
-        "synthetic", errors, subsets, budget=CONVERGED, reference=REFERENCE, resamples=resamples
+        "synthetic", errors, subsets, budget=budget, reference=REFERENCE, resamples=resamples
     )
     return [row | {"reference": REFERENCE} for row in rows]
 
@@ -79,12 +85,12 @@ def ablation_columns(rows: list[dict[str, object]]) -> list[tuple[str, str]]:
     return [*dict.fromkeys(behaviours), ("cv", "Top 1%"), ("world", "All")]
 
 
-def ablation_markdown(rows: list[dict[str, object]]) -> str:
+def ablation_markdown(rows: list[dict[str, object]], *, name: str = "study_ablation") -> str:
     """One table: `F`'s minFDE (m) on each column of `ablation_columns`, then a row per
     ablation with its change against `F` (%) and the 95 % interval, in bold where the interval
     lies entirely above 0 (the removed part lowered the error) and in italics where it lies
     entirely below 0 (the removed part raised it); below it `plot_ablation`'s figure,
-    ``study_ablation.png`` beside it."""
+    ``NAME.png`` beside it."""
     if not rows:
         return "No ablation run is cached yet.\n"
     columns = ablation_columns(rows)
@@ -116,7 +122,7 @@ def ablation_markdown(rows: list[dict[str, object]]) -> str:
             texts.append(figure)
         seeds = cell[variant, first[0], first[1]]["n_seeds"]
         lines.append(f"| `{variant}` | {PARTS[variant]} | {seeds} | " + " | ".join(texts) + " |")
-    lines += ["", "![The ablation's changes against F with their intervals](study_ablation.png)"]
+    lines += ["", f"![The ablation's changes against F with their intervals]({name}.png)"]
     return "\n".join(lines) + "\n"
 
 
@@ -134,18 +140,22 @@ def plot_ablation(rows: list[dict[str, object]], path: Path) -> Path:
     lines = len(columns) * len(variants) + len(columns) // 2
     figure, axis = plt.subplots(figsize=(7.5, 0.32 * lines + 1.5))
     draw_forest(axis, cell, columns, variants)
-    axis.set_title("The generated world, converged budget: one part of F removed", fontsize=10)
+    (budget,) = {str(r["budget"]).replace("_", " ") for r in rows}
+    axis.set_title(f"The generated world, {budget} budget: one part of F removed", fontsize=10)
     axis.set_xlabel("minFDE change against F (%), 95 % interval; positive: the part helps")
     return save_figure(figure, path)
 
 
-def write_ablation(rows: list[dict[str, object]], folder: Path) -> list[Path]:
-    """``study_ablation.csv`` (`ablation_rows`), ``study_ablation.md`` and, once an ablation
-    is cached, ``study_ablation.png`` in ``folder``."""
+def write_ablation(
+    rows: list[dict[str, object]], folder: Path, *, name: str = "study_ablation"
+) -> list[Path]:
+    """``NAME.csv`` (`ablation_rows`), ``NAME.md`` and, once an ablation is cached,
+    ``NAME.png`` in ``folder``."""
     folder.mkdir(parents=True, exist_ok=True)
-    table, text = folder / "study_ablation.csv", folder / "study_ablation.md"
+    table, text = folder / f"{name}.csv", folder / f"{name}.md"
     write_csv(rows, table, (*COLUMNS, "reference"))
-    text.write_text(ablation_markdown(rows))
-    return (
-        [table, text, plot_ablation(rows, folder / "study_ablation.png")] if rows else [table, text]
-    )
+    text.write_text(ablation_markdown(rows, name=name))
+    if not rows:  # no figure of runs that are no longer cached here
+        (folder / f"{name}.png").unlink(missing_ok=True)
+        return [table, text]
+    return [table, text, plot_ablation(rows, folder / f"{name}.png")]

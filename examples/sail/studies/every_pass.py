@@ -1,19 +1,21 @@
 """Did the generated world's first patience stop its runs too early? The every-pass check.
 
-The world's converged runs first stopped once 6 passes had not lowered the validation
-minFDE (those runs are kept in ``results/synthetic_converged_patience6/``). `F` of seed 1 was
-then trained through every pass of the cap, keeping its best validation epoch as always.
-Training does not depend on the stopping rule, so a run trained further says, from its own
-curve, where the earlier run's rule (its ``min_epochs`` and ``patience``) stops it and which
-epoch that rule keeps (`stopping.stopping_point`). The rule of the check, fixed before the
-run landed and read on validation alone: if the longer run keeps an epoch past that stop
-with a validation minFDE at least `MARGIN` below the one the earlier rule keeps, the earlier
-rule stopped the run too early, and every world run is trained again with a longer patience.
+The world's converged runs at a cap of 48 passes first stopped once 6 passes had not lowered
+the validation minFDE (those runs are kept in ``results/synthetic_converged_patience6/``). `F`
+of seed 1 was then trained through every pass of the cap, keeping its best validation epoch as
+always. Training does not depend on the stopping rule, so a run trained further says, from its
+own curve, where the earlier run's rule (its ``min_epochs`` and ``patience``) stops it and which
+epoch that rule keeps (`stopping.stopping_point`); it does depend on the cap, whose fractions
+set the warm-up, the re-clustering and the momentum, so only runs of the earlier runs' cap are
+checked. The rule of the check, fixed before the run landed and read on validation alone: if
+the longer run keeps an epoch past that stop with a validation minFDE at least `MARGIN` below
+the one the earlier rule keeps, the earlier rule stopped the run too early, and every world run
+is trained again with a longer patience.
 
-``python -m examples.sail study ... --synthetic-superseded DIR`` writes
-``study_every_pass.md`` (the check of every run of the converged cache against the rule of
-``DIR``'s runs) and ``study_every_pass.png`` (their curves, beside ``DIR``'s run of the same
-variant and seed where there is one).
+``python -m examples.sail study ... --synthetic-earlier-cap RUNS --synthetic-superseded DIR``
+writes ``study_every_pass.md`` (the check of every run in ``RUNS``, the world's runs through
+every pass of the cap of 48, against the rule of ``DIR``'s runs) and ``study_every_pass.png``
+(their curves, beside ``DIR``'s run of the same variant and seed where there is one).
 """
 
 from __future__ import annotations
@@ -77,31 +79,38 @@ def patience_check(
 
 
 def superseded_rule(superseded: Path) -> dict[str, int]:
-    """The stopping rule (``min_epochs``, ``patience``) of the runs cached in ``superseded``,
-    which they all share."""
+    """The budget's cap (``epochs``) and stopping rule (``min_epochs``, ``patience``) of the
+    runs cached in ``superseded``, which they all share."""
     rules = {
-        (budget["min_epochs"], budget["patience"])
+        (budget.get("epochs"), budget["min_epochs"], budget["patience"])
         for path in sorted(superseded.glob("*-s*.pt"))
         for budget in [torch.load(path, weights_only=False)["budget"]]
     }
     if len(rules) != 1:
         raise ValueError(f"the runs in {superseded} need one stopping rule, found {sorted(rules)}")
-    ((min_epochs, patience),) = rules
-    return {"min_epochs": min_epochs, "patience": patience}
+    ((epochs, min_epochs, patience),) = rules
+    return {"epochs": epochs, "min_epochs": min_epochs, "patience": patience}
 
 
 def patience_checks(
-    converged: Path, superseded: Path, seeds: list[int]
+    longer: Path, superseded: Path, seeds: list[int]
 ) -> dict[tuple[str, int], PatienceCheck]:
-    """``(variant, seed)`` → the check of every run of the cache ``converged`` against the
-    rule of the runs in ``superseded`` (`superseded_rule`)."""
+    """``(variant, seed)`` → the check of every run of the cache ``longer`` against the rule
+    of the runs in ``superseded`` (`superseded_rule`), which must share their cap."""
     rule = superseded_rule(superseded)
+    cap = rule.pop("epochs")
     checks = {}
     for variant in VARIANTS:
         for seed in seeds:
-            path = converged / run_file(variant, seed)
+            path = longer / run_file(variant, seed)
             if path.exists():
                 result = torch.load(path, weights_only=False)
+                if result["budget"].get("epochs") != cap:
+                    raise ValueError(
+                        f"{path} has a cap of {result['budget'].get('epochs')} epochs and the "
+                        f"runs in {superseded} one of {cap}: a rule is checked on runs of its "
+                        "own cap, whose fractions set the schedule"
+                    )
                 checks[variant, seed] = patience_check(result, **rule)
     return checks
 
@@ -109,10 +118,10 @@ def patience_checks(
 def every_pass_markdown(checks: dict[tuple[str, int], PatienceCheck]) -> str:
     """The check per run as a table, with ``study_every_pass.png`` below."""
     if not checks:
-        return "No run of the current rule is cached yet.\n"
+        return "No run through every pass of the cap is cached yet.\n"
     lines = [
         "| Run | Passes | Earlier rule: stops after | keeps (validation minFDE) "
-        "| Current rule: keeps (validation minFDE) | Change | Stopped too early |",
+        "| Every pass: keeps (validation minFDE) | Change | Stopped too early |",
         "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for (variant, seed), check in checks.items():
@@ -130,13 +139,13 @@ def every_pass_markdown(checks: dict[tuple[str, int], PatienceCheck]) -> str:
         f"Stopped too early (an epoch kept past the earlier rule's stop, with a validation "
         f"minFDE at least {100 * MARGIN:.0f} % lower): {early} of {len(checks)} runs.",
         "",
-        "![Validation curves of the runs at the current rule](study_every_pass.png)",
+        "![Validation curves of the runs through every pass of the cap](study_every_pass.png)",
     ]
     return "\n".join(lines) + "\n"
 
 
 def plot_every_pass(
-    converged: Path,
+    longer: Path,
     superseded: Path,
     checks: dict[tuple[str, int], PatienceCheck],
     path: Path,
@@ -157,11 +166,11 @@ def plot_every_pass(
     for axis, ((variant, seed), check) in zip(axes.flat, checks.items(), strict=False):
         name = run_file(variant, seed)
         runs = [  # label, cached run, colour, line style
-            (f"{variant}, current rule", converged / name, "C0", "-"),
+            (f"{variant}, every pass", longer / name, "C0", "-"),
             (f"{variant}, patience {check.patience}", superseded / name, "C1", "--"),
         ]
         if variant != "0":
-            runs.append(("0, current rule", converged / run_file("0", seed), "C2", "-"))
+            runs.append(("0, every pass", longer / run_file("0", seed), "C2", "-"))
         for label, run, colour, style in runs:
             if not run.exists():
                 continue
@@ -181,15 +190,13 @@ def plot_every_pass(
     return save_figure(figure, path)
 
 
-def write_every_pass(
-    converged: Path, superseded: Path, seeds: list[int], folder: Path
-) -> list[Path]:
+def write_every_pass(longer: Path, superseded: Path, seeds: list[int], folder: Path) -> list[Path]:
     """``study_every_pass.md`` and, once a run is checked, ``study_every_pass.png`` in
     ``folder``."""
-    checks = patience_checks(converged, superseded, seeds)
+    checks = patience_checks(longer, superseded, seeds)
     folder.mkdir(parents=True, exist_ok=True)
     text = folder / "study_every_pass.md"
     text.write_text(every_pass_markdown(checks))
     if not checks:
         return [text]
-    return [text, plot_every_pass(converged, superseded, checks, folder / "study_every_pass.png")]
+    return [text, plot_every_pass(longer, superseded, checks, folder / "study_every_pass.png")]

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-from collections.abc import Iterable
 from pathlib import Path
 
 import torch
@@ -32,9 +31,10 @@ from ..data.eth_ucy import SCENES
 from .curves import plot_curves
 from .figures import draw_forest, pyplot, save_figure
 from .intervals import Change, paired_changes
+from .kept_epochs import selected_epochs
 from .per_seed import Means, eth_ucy_means, seed_markdown, world_means
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
-from .run_cache import last_epoch_kept, run_file
+from .run_cache import run_file
 from .selection import choose, selection_markdown, val_changes
 
 __all__ = [
@@ -42,6 +42,7 @@ __all__ = [
     "change_text",
     "eth_ucy_errors",
     "headline_markdown",
+    "shared_cap",
     "study_markdown",
     "study_rows",
     "synthetic_errors",
@@ -93,10 +94,11 @@ def study_rows(
     reference: str = "0",
     resamples: int = 2000,
 ) -> list[dict[str, object]]:
-    """The rows of one dataset at one ``budget`` (`HALF_PASS` or `CONVERGED`): every variant
-    of ``errors`` (``reference`` among them, variant 0 unless told) under every ranking →
-    subset → ``(W,)`` bool mask of ``subsets``. A variant is compared over the seeds it shares
-    with the reference."""
+    """The rows of one dataset at one ``budget`` (`HALF_PASS`, `CONVERGED` or ``cap_N``, a
+    shorter cap that the world's converged runs replace): every variant of ``errors``
+    (``reference`` among them, variant 0 unless told) under every ranking → subset → ``(W,)``
+    bool mask of ``subsets``. A variant is compared over the seeds it shares with the
+    reference."""
     plain = errors.get(reference, {})
     compared = {variant: runs for variant, runs in errors.items() if set(runs) & set(plain)}
     if set(compared) <= {reference}:
@@ -317,49 +319,6 @@ def scene_folders(out: Path, scenes: tuple[str, ...] = SCENES) -> dict[str, Path
     return {scene: out / scene for scene in scenes}
 
 
-def selected_epochs(
-    folders: Iterable[Path], seeds: list[int], variants: tuple[str, ...] = VARIANTS
-) -> str:
-    """A Markdown table of the epochs the validation kept, per variant: the runs' cap (their
-    budget's epochs), how often each epoch was kept over the runs cached as
-    ``FOLDER/VARIANT-sSEED.pt``, and the share of runs that kept the last; where two variants
-    or more have runs, a last row ``all`` over every run, the share the converged criterion
-    reads."""
-    folders = list(folders)
-    rows: list[tuple[str, list[int], set[int], int]] = []
-    for variant in variants:
-        kept, caps, last = [], set(), 0
-        for folder in folders:
-            for seed in seeds:
-                path = folder / run_file(variant, seed)
-                if path.exists():
-                    result = torch.load(path, weights_only=False)
-                    kept.append(int(result["epoch"]))
-                    caps.add(int(result["budget"]["epochs"]))
-                    last += last_epoch_kept(result)
-        if kept:
-            rows.append((variant, kept, caps, last))
-    if len(rows) > 1:
-        every_kept = [epoch for _, kept, _, _ in rows for epoch in kept]
-        every_cap = set().union(*(caps for _, _, caps, _ in rows))
-        rows.append(("all", every_kept, every_cap, sum(last for *_, last in rows)))
-    lines = [
-        "| Variant | Runs | Cap | Kept epoch: runs | Kept the last epoch |",
-        "| --- | --- | --- | --- | --- |",
-        *(_epochs_row(*row) for row in rows),
-    ]
-    return "\n".join(lines) + "\n"
-
-
-def _epochs_row(name: str, kept: list[int], caps: set[int], last: int) -> str:
-    """One row of `selected_epochs`: ``kept`` the epochs its runs kept, ``last`` how many of
-    them kept the last epoch of their cap."""
-    counts = ", ".join(f"{e}: {kept.count(e)}" for e in sorted(set(kept)))
-    cap = ", ".join(str(c) for c in sorted(caps))
-    share = f"{100 * last / len(kept):.0f} %"
-    return f"| {name} | {len(kept)} | {cap} | {counts} | {share} |"
-
-
 def synthetic_errors(
     out: Path, heldout_seed: int, seeds: list[int], variants: tuple[str, ...] = VARIANTS
 ) -> Errors:
@@ -404,6 +363,17 @@ def synthetic_rows(
     return study_rows("synthetic", errors, synthetic_subsets(out, heldout_seed), budget=budget)
 
 
+def shared_cap(out: Path) -> int:
+    """The cap (the budget's ``epochs``) that every run cached in ``out`` shares."""
+    caps = {
+        int(torch.load(path, weights_only=False)["budget"]["epochs"])
+        for path in sorted(out.glob("*-s*.pt"))
+    }
+    if len(caps) != 1:
+        raise ValueError(f"the runs in {out} need one cap, found {sorted(caps)}")
+    return caps.pop()
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument(
@@ -425,53 +395,67 @@ def main(argv: list[str] | None = None) -> None:
         help="eth_ucy_benchmark --converged's --out (optional): the converged rows and curves",
     )
     parser.add_argument(
+        "--synthetic-earlier-cap",
+        type=Path,
+        default=None,
+        help="with --synthetic-converged: the world's runs at the shorter cap they replace "
+        "(optional): their rows (budget cap_N), kept epochs, curves and ablation",
+    )
+    parser.add_argument(
         "--synthetic-superseded",
         type=Path,
         default=None,
-        help="with --synthetic-converged: the world's runs of its earlier patience (every_pass)",
+        help="with --synthetic-earlier-cap: the world's runs of an earlier patience at that cap, "
+        "which its runs through every pass check (every_pass)",
     )
     parser.add_argument("--heldout-seed", type=int, default=5)
     parser.add_argument("--seeds", nargs="+", type=int, default=list(range(10)))
     parser.add_argument("--out", type=Path, default=Path("docs/results"))
     args = parser.parse_args(argv)
-    if args.synthetic_superseded is not None and args.synthetic_converged is None:
-        parser.error("--synthetic-superseded is checked against --synthetic-converged's runs")
+    if args.synthetic_earlier_cap is not None and args.synthetic_converged is None:
+        parser.error("--synthetic-earlier-cap is shown beside --synthetic-converged's runs")
+    if args.synthetic_superseded is not None and args.synthetic_earlier_cap is None:
+        parser.error("--synthetic-superseded is checked against --synthetic-earlier-cap's runs")
     rows = eth_ucy_rows(args.eth_ucy, args.heldout_seed, args.seeds)
     if args.synthetic is not None:
         rows += synthetic_rows(args.synthetic, args.heldout_seed, args.seeds)
-    if args.synthetic_converged is not None:
-        converged_world = args.synthetic_converged
-        rows += synthetic_rows(converged_world, args.heldout_seed, args.seeds, budget=CONVERGED)
     seeds = [s for s in args.seeds if s != args.heldout_seed]
     epochs = "### Half-pass budget\n\n" + selected_epochs(
-        scene_folders(args.eth_ucy).values(), seeds
+        scene_folders(args.eth_ucy).values(), seeds, VARIANTS
     )
     panels: dict[str, Path] = {}
+    per_seed: dict[str, Means] = {}
     if args.eth_ucy_converged is not None:
         converged = args.eth_ucy_converged
         rows += eth_ucy_rows(converged, args.heldout_seed, args.seeds, budget=CONVERGED)
         panels |= scene_folders(converged)
-        epochs += "\n### Converged budget\n\n" + selected_epochs(panels.values(), seeds)
+        per_seed[DATASET_NAMES["eth_ucy"]] = eth_ucy_means(converged, list(SCENES), seeds)
+        epochs += "\n### Converged budget\n\n" + selected_epochs(panels.values(), seeds, VARIANTS)
+    worlds: dict[str, Path] = {}  # budget → the world's runs of it
     if args.synthetic_converged is not None:
+        worlds[CONVERGED] = args.synthetic_converged
+    if args.synthetic_earlier_cap is not None:
+        worlds[f"cap_{shared_cap(args.synthetic_earlier_cap)}"] = args.synthetic_earlier_cap
+    for budget, world in worlds.items():
         from .ablation import ABLATED, ablation_rows, write_ablation  # it builds on this module
 
-        ablation = ablation_rows(args.synthetic_converged, args.heldout_seed, args.seeds)
-        for path in write_ablation(ablation, args.out):
+        rows += synthetic_rows(world, args.heldout_seed, args.seeds, budget=budget)
+        ablation = ablation_rows(world, args.heldout_seed, args.seeds, budget=budget)
+        name = "study_ablation" if budget == CONVERGED else f"study_ablation_{budget}"
+        for path in write_ablation(ablation, args.out, name=name):
             print(f"wrote {path}")
-        if args.synthetic_superseded is not None:
-            from .every_pass import write_every_pass  # it builds on this module
+        words = budget.replace("_", " ")
+        at = "" if budget == CONVERGED else f", {words}"
+        panels[f"generated world{at}"] = world
+        per_seed[DATASET_NAMES["synthetic"] + at] = world_means(world, seeds)
+        kept = selected_epochs([world], seeds, (*VARIANTS, *ABLATED))
+        epochs += f"\n### {words.capitalize()} budget, generated world\n\n" + kept
+    if args.synthetic_superseded is not None:
+        from .every_pass import write_every_pass  # it builds on this module
 
-            superseded = args.synthetic_superseded
-            for path in write_every_pass(converged_world, superseded, args.seeds, args.out):
-                print(f"wrote {path}")
-        panels["generated world"] = args.synthetic_converged
-        world = selected_epochs([args.synthetic_converged], seeds, (*VARIANTS, *ABLATED))
-        epochs += "\n### Converged budget, generated world\n\n" + world
-    per_seed: dict[str, Means] = {}
-    if args.eth_ucy_converged is not None:
-        per_seed[DATASET_NAMES["eth_ucy"]] = eth_ucy_means(converged, list(SCENES), seeds)
-    if args.synthetic_converged is not None:
-        per_seed[DATASET_NAMES["synthetic"]] = world_means(args.synthetic_converged, seeds)
+        earlier, superseded = args.synthetic_earlier_cap, args.synthetic_superseded
+        for path in write_every_pass(earlier, superseded, args.seeds, args.out):
+            print(f"wrote {path}")
     (args.out / "study_seeds.md").write_text(seed_markdown(per_seed))
     curves = plot_curves(panels, args.out / "study_curves.png", seeds=seeds)
     if curves is not None:

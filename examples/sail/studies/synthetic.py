@@ -73,16 +73,18 @@ class SyntheticBudget:
 
     @classmethod
     def converged(
-        cls, max_epochs: int = 48, min_epochs: int = 5, patience: int | None = None
+        cls, max_epochs: int = 96, min_epochs: int = 5, patience: int | None = None
     ) -> SyntheticBudget:
         """Epochs of one pass each, kept on a validation world of seed 1 (see the class); the
         warm-up, re-clustering and momentum are the paper's fractions of the cap, and the
         patience (by default) the whole cap: every run trains all its passes and keeps its best
-        validation epoch. The cap is twice ETH/UCY's: at 24 passes the world's first run still
-        improved at the last one. Shorter patiences stopped runs too early: at 3 of 48 a run
-        whose validation curve was still falling stopped on three noisy epochs, and at 6 of 48
-        (ETH/UCY's fraction of its cap) `F` of seed 1, trained on through every pass, kept an
-        epoch past the stop with a validation minFDE more than 10 % lower (`every_pass`)."""
+        validation epoch. The cap is four times ETH/UCY's: at 24 passes the world's first run
+        still improved at the last one, and at 48, 4 of its 15 runs kept their last pass, more
+        than the converged criterion's 20 %. Shorter patiences stopped runs too early: at 3 of
+        48 a run whose validation curve was still falling stopped on three noisy epochs, and at
+        6 of 48 (ETH/UCY's fraction of its cap) `F` of seed 1, trained on through every pass,
+        kept an epoch past the stop with a validation minFDE more than 10 % lower
+        (`every_pass`)."""
         if patience is None:
             patience = max_epochs
         return cls(
@@ -242,7 +244,7 @@ def main(argv: list[str] | None = None) -> None:
         "--patience",
         type=int,
         help="with --converged: epochs without a lower validation minFDE before a run stops "
-        "(default: 48, the whole cap: every pass is trained)",
+        "(default: the whole cap, so that every pass is trained)",
     )
     args = parser.parse_args(argv)
     if args.patience is not None and (not args.converged or args.patience < 1):

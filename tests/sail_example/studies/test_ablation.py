@@ -92,6 +92,17 @@ def test_each_ablation_is_compared_with_full_sail_of_its_seeds(tmp_path: Path) -
         "study_ablation.csv", "study_ablation.md", "study_ablation.png"
     ]  # fmt: skip
     assert written[2].stat().st_size > 0
+    # the runs of an earlier cap: their own budget in the rows, their own files
+    earlier = ablation_rows(
+        tmp_path, heldout_seed=5, seeds=[0, 1, 2, 3], budget="cap_48", resamples=200
+    )
+    assert {r["budget"] for r in earlier} == {"cap_48"} and len(earlier) == len(rows)
+    named = write_ablation(earlier, tmp_path / "docs", name="study_ablation_cap_48")
+    assert [p.name for p in named] == [
+        "study_ablation_cap_48.csv", "study_ablation_cap_48.md", "study_ablation_cap_48.png"
+    ]  # fmt: skip
+    assert named[1].read_text().endswith("](study_ablation_cap_48.png)\n")
+    assert written[1].read_text() == table  # the converged budget's files are left as they were
 
 
 def test_without_runs_there_is_no_ablation_table(tmp_path: Path) -> None:
@@ -99,5 +110,9 @@ def test_without_runs_there_is_no_ablation_table(tmp_path: Path) -> None:
     fake_world(tmp_path, {"F": {0: torch.ones(len(LABELS))}})
     assert ablation_rows(tmp_path, heldout_seed=5, seeds=[0]) == []  # F alone
     assert ablation_markdown([]) == "No ablation run is cached yet.\n"
+    stale = tmp_path / "docs" / "study_ablation.png"
+    stale.parent.mkdir()
+    stale.write_bytes(b"the plot of runs no longer cached")
     written = write_ablation([], tmp_path / "docs")
     assert [p.name for p in written] == ["study_ablation.csv", "study_ablation.md"]  # no plot
+    assert not stale.exists()  # nor the one of earlier runs

@@ -16,15 +16,16 @@ from examples.sail.studies.every_pass import (
 from examples.sail.studies.run_cache import save_result
 
 
-def run_of(curve: list[float], patience: int = 48) -> dict[str, object]:
-    """A finished run that trained every epoch of ``curve``, its best epoch kept."""
+def run_of(curve: list[float], patience: int = 48, cap: int = 48) -> dict[str, object]:
+    """A finished run of a budget of ``cap`` epochs that trained every epoch of ``curve``, its
+    best epoch kept."""
     kept = min(range(len(curve)), key=lambda i: curve[i]) + 1
     return {
         "val_curve": curve,
         "epoch": kept,
         "trained_epochs": len(curve),
         "val_fde": curve[kept - 1],
-        "budget": {"min_epochs": 5, "patience": patience},
+        "budget": {"epochs": cap, "min_epochs": 5, "patience": patience},
     }
 
 
@@ -101,7 +102,7 @@ def test_without_a_run_of_the_current_rule_the_page_says_so(tmp_path: Path) -> N
     _, superseded = caches(tmp_path, {"0": PREFIX})
     written = write_every_pass(tmp_path / "empty", superseded, [1], tmp_path)
     assert [p.name for p in written] == ["study_every_pass.md"]
-    assert written[0].read_text() == "No run of the current rule is cached yet.\n"
+    assert written[0].read_text() == "No run through every pass of the cap is cached yet.\n"
 
 
 def test_superseded_runs_of_two_rules_are_refused(tmp_path: Path) -> None:
@@ -111,3 +112,12 @@ def test_superseded_runs_of_two_rules_are_refused(tmp_path: Path) -> None:
         patience_checks(converged, superseded, [1])
     with pytest.raises(ValueError, match="one stopping rule"):
         patience_checks(converged, tmp_path / "nothing", [1])
+
+
+def test_a_run_of_another_cap_is_not_checked_against_the_rule(tmp_path: Path) -> None:
+    """The cap sets the schedule (warm-up, re-clustering, momentum), so a run of a longer cap
+    is not the earlier run trained further."""
+    converged, superseded = caches(tmp_path, {"0": PREFIX})
+    save_result(run_of([*PREFIX, 0.5], cap=96), converged / "F-s1.pt")
+    with pytest.raises(ValueError, match=r"a cap of 96 epochs and the runs in .* one of 48"):
+        patience_checks(converged, superseded, [1])

@@ -163,7 +163,8 @@ def test_without_a_qualifying_candidate_the_lowest_all_is_chosen() -> None:
 
 
 def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
-    from examples.sail.studies.study import scene_folders, selected_epochs
+    from examples.sail.studies.kept_epochs import selected_epochs
+    from examples.sail.studies.study import scene_folders
 
     fake_cache(tmp_path, bench.Budget())
     for scene, epoch in (("eth", 3), ("hotel", 8)):
@@ -193,3 +194,35 @@ def test_the_tables_say_when_their_rows_average_over_different_seeds() -> None:
     text = study_markdown([row("0", 5), row("F", 5), row("Fp", 2)])
     assert note in text and "A one-seed interval" not in text
     assert "A one-seed interval" in study_markdown([row("0", 5), row("Fn", 1)])
+
+
+def test_the_shared_cap_of_a_world_cache_is_read_from_its_runs(tmp_path: Path) -> None:
+    from examples.sail.studies.study import shared_cap
+
+    for name, cap in (("0-s0.pt", 48), ("F-s0.pt", 48)):
+        save_result({"budget": {"epochs": cap}}, tmp_path / name)
+    save_result({"labels": []}, tmp_path / "baselines.pt")  # not a run
+    assert shared_cap(tmp_path) == 48
+    save_result({"budget": {"epochs": 96}}, tmp_path / "A-s1.pt")
+    with pytest.raises(ValueError, match=r"one cap, found \[48, 96\]"):
+        shared_cap(tmp_path)
+    with pytest.raises(ValueError, match="one cap"):
+        shared_cap(tmp_path / "empty")
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (["--synthetic-earlier-cap", "x"], "shown beside --synthetic-converged"),
+        (["--synthetic-converged", "x", "--synthetic-superseded", "y"], "--synthetic-earlier-cap"),
+    ],
+)
+def test_the_world_caches_come_with_the_ones_they_are_read_against(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], arguments: list[str], message: str
+) -> None:
+    from examples.sail.studies.study import main
+
+    with pytest.raises(SystemExit):
+        main(["--eth-ucy", str(tmp_path), *arguments, "--out", str(tmp_path / "docs")])
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "docs").exists()  # refused before anything is written

@@ -66,7 +66,7 @@ def test_converged_runs_stop_on_a_validation_world_generated_apart(
 
     converged = SyntheticBudget.converged()
     assert converged.val_world_seed not in (None, converged.world_seed)
-    assert converged.samples_per_epoch is None and converged.patience == converged.epochs == 48
+    assert converged.samples_per_epoch is None and converged.patience == converged.epochs == 96
     assert SyntheticBudget.converged(max_epochs=24).patience == 24  # every pass of any cap
     budget = replace(
         converged, scene_seconds=10.0, epochs=3, min_epochs=1, patience=1, warmup_epochs=1
@@ -110,7 +110,7 @@ def test_the_command_line_sets_the_converged_patience(monkeypatch: pytest.Monkey
         synthetic.SyntheticBudget.converged(),
         replace(synthetic.SyntheticBudget.converged(), patience=6),
     ]
-    assert budgets[0].patience == 48  # every pass by default
+    assert budgets[0].patience == 96  # every pass by default
     for wrong in (["--patience", "6"], ["--converged", "--patience", "0"]):
         with pytest.raises(SystemExit):
             synthetic.main(wrong)
