@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import asdict
 from pathlib import Path
 
 import pytest
 import torch
 from _eth_ucy_cache import fake_cache
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from examples.sail.studies import eth_ucy_runs as bench
 from examples.sail.studies.intervals import Change
@@ -166,19 +169,66 @@ def test_the_kept_epochs_are_counted(tmp_path: Path) -> None:
     from examples.sail.studies.kept_epochs import selected_epochs
     from examples.sail.studies.study import scene_folders
 
+    assert selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("F",)) == (
+        "No run is cached yet.\n"
+    )
     fake_cache(tmp_path, bench.Budget())
     for scene, epoch in (("eth", 3), ("hotel", 8)):
         path = tmp_path / scene / "F-s0.pt"
         save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
     table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("F",))
-    assert "| F | 2 | 8 | 3: 1, 8: 1 | 50 % |" in table
+    assert "| F | 2 | 8 | 3: 1, 8: 1 | 50 % | – |" in table  # no curve recorded
     assert "| all |" not in table  # one variant: its own row is the total
-    for scene, epoch in (("eth", 8), ("hotel", 5)):
+    curves = {"eth": [1.0, 0.9, 0.8, 0.85, 0.9, 0.9, 0.9, 0.72], "hotel": [1.0, 0.5]}
+    for scene, epoch in (("eth", 8), ("hotel", 2)):
         path = tmp_path / scene / "0-s0.pt"
-        save_result(torch.load(path, weights_only=False) | {"epoch": epoch}, path)
+        result = torch.load(path, weights_only=False)
+        save_result(result | {"epoch": epoch, "val_curve": curves[scene]}, path)
     table = selected_epochs(scene_folders(tmp_path, SCENES).values(), [0], ("0", "F"))
-    assert table.splitlines()[-2:] == ["| F | 2 | 8 | 3: 1, 8: 1 | 50 % |",
-                                       "| all | 4 | 8 | 3: 1, 5: 1, 8: 2 | 50 % |"]  # fmt: skip
+    # eth: the last eighth (1 of 8 epochs) lowers the best 0.8 to 0.72, -10 %; hotel: 0.5
+    # after 1.0, -50 %; F recorded no curve
+    falls = "-30.0 % (-50.0 to -10.0)"
+    assert table.splitlines()[-3:] == [
+        f"| 0 | 2 | 8 | 2: 1, 8: 1 | 50 % | {falls} |",
+        "| F | 2 | 8 | 3: 1, 8: 1 | 50 % | – |",
+        f"| all | 4 | 8 | 2: 1, 3: 1, 8: 2 | 50 % | {falls} |",
+    ]
+
+
+def literal_last_eighth(curve: list[float]) -> float | None:
+    """`last_eighth_change` written out: the running best before the last eighth and after."""
+    n = len(curve)
+    if n < 2:
+        return None
+    tail = max(1, round(n / 8))
+    before = curve[0]
+    for value in curve[1 : n - tail]:
+        before = value if value < before else before
+    best = before
+    for value in curve[n - tail :]:
+        best = value if value < best else best
+    return 100 * (best - before) / before
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(0.05, 5.0), min_size=0, max_size=120))
+def test_the_last_eighth_change_is_the_definition_written_out(curve: list[float]) -> None:
+    from examples.sail.studies.kept_epochs import last_eighth_change
+
+    change, literal = last_eighth_change(curve), literal_last_eighth(curve)
+    if literal is None:
+        assert change is None
+    else:
+        assert change is not None and change <= 0.0
+        assert math.isclose(change, literal, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def test_the_last_eighth_of_a_cap_of_48_is_its_last_6_epochs() -> None:
+    from examples.sail.studies.kept_epochs import last_eighth_change
+
+    curve = [1.0] * 42 + [0.9] * 6
+    assert math.isclose(last_eighth_change(curve), -10.0)  # type: ignore[arg-type]
+    assert last_eighth_change([*curve[:41], 0.9, *[1.0] * 6]) == 0.0  # the best came before
 
 
 def test_the_tables_say_when_their_rows_average_over_different_seeds() -> None:
