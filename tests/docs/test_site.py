@@ -9,6 +9,7 @@ screenshot of every page is written there, to look at.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import shutil
@@ -71,9 +72,18 @@ def _serve(folder: Path) -> tuple[ThreadingHTTPServer, str]:
     return server, f"http://127.0.0.1:{server.server_address[1]}/"
 
 
-def site_problems(base: str, folder: Path, screenshots: str | None = None) -> list[str]:
+# the text (its start) of every formula of the page that MathJax has not typeset
+UNTYPESET = """() => [...document.querySelectorAll('.arithmatex')]
+    .filter(e => !e.querySelector('mjx-container'))
+    .map(e => e.textContent.slice(0, 60))"""
+
+
+def site_problems(
+    base: str, folder: Path, screenshots: str | None = None, *, typeset_timeout_s: float = 120.0
+) -> list[str]:
     """Everything wrong with the site served at ``base`` from ``folder`` (see the module
-    docstring), one line each; every page is opened."""
+    docstring), one line each; every page is opened, and a formula counts as not typeset once
+    ``typeset_timeout_s`` have passed without it."""
     problems: list[str] = []
     anchors: dict[str, set[str]] = {}
     links: list[tuple[str, str]] = []  # (page, target url)
@@ -132,11 +142,13 @@ def site_problems(base: str, folder: Path, screenshots: str | None = None) -> li
             # or leaving the page aborts them and the next page is blamed for a failed request
             page.evaluate("() => document.fonts.ready.then(() => null)")
             page.wait_for_load_state("networkidle")
-            untypeset = page.evaluate(
-                """() => [...document.querySelectorAll('.arithmatex')]
-                    .filter(e => !e.querySelector('mjx-container'))
-                    .map(e => e.textContent.slice(0, 60))"""
-            )
+            # MathJax typesets at start-up, then clears and typesets again on mkdocs-material's
+            # document$: on the longest page of a loaded machine that pass may still be running
+            with contextlib.suppress(playwright.TimeoutError):  # those left are reported
+                page.wait_for_function(
+                    f"() => ({UNTYPESET})().length === 0", timeout=1000 * typeset_timeout_s
+                )
+            untypeset = page.evaluate(UNTYPESET)
             problems += [f"{name}: formula not typeset: {text!r}" for text in untypeset]
             broken = page.evaluate(
                 """() => [...document.images]
@@ -189,7 +201,7 @@ def test_a_broken_copy_of_the_site_is_caught(site: tuple[str, Path], tmp_path: P
     )
     server, base = _serve(broken)
     try:
-        problems = "\n".join(site_problems(base, broken))
+        problems = "\n".join(site_problems(base, broken, typeset_timeout_s=5.0))
     finally:
         server.shutdown()
     assert "components/amcl/index.html: formula not typeset" in problems
