@@ -50,6 +50,7 @@ exclude_docs: |
   results/study_headline.md
   results/study_ablation.md
   results/study_ablation_cap_48.md
+  results/study_seeds.md
   results/study_every_pass.md
   results/predictor_accuracy.md
   results/demo_figures.md
