@@ -436,9 +436,9 @@ def main(argv: list[str] | None = None) -> None:
         worlds[CONVERGED] = args.synthetic_converged
     if args.synthetic_earlier_cap is not None:
         worlds[f"cap_{shared_cap(args.synthetic_earlier_cap)}"] = args.synthetic_earlier_cap
-    for budget, world in worlds.items():
-        from .ablation import ABLATED, ablation_rows, write_ablation  # it builds on this module
+    from .ablation import ABLATED, ablation_rows, write_ablation  # it builds on this module
 
+    for budget, world in worlds.items():
         rows += synthetic_rows(world, args.heldout_seed, args.seeds, budget=budget)
         ablation = ablation_rows(world, args.heldout_seed, args.seeds, budget=budget)
         name = "study_ablation" if budget == CONVERGED else f"study_ablation_{budget}"
