@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 import torch
 
 from .figures import log_metres, pyplot, save_figure
-from .run_cache import run_file
+from .run_cache import run_file, shared_budget
 from .stopping import StoppingPoint, stopping_point
 from .study import VARIANTS
 
@@ -81,14 +81,9 @@ def patience_check(
 def superseded_rule(superseded: Path) -> dict[str, int]:
     """The budget's cap (``epochs``) and stopping rule (``min_epochs``, ``patience``) of the
     runs cached in ``superseded``, which they all share."""
-    rules = {
-        (budget.get("epochs"), budget["min_epochs"], budget["patience"])
-        for path in sorted(superseded.glob("*-s*.pt"))
-        for budget in [torch.load(path, weights_only=False)["budget"]]
-    }
-    if len(rules) != 1:
-        raise ValueError(f"the runs in {superseded} need one stopping rule, found {sorted(rules)}")
-    ((epochs, min_epochs, patience),) = rules
+    epochs, min_epochs, patience = shared_budget(
+        superseded, ("epochs", "min_epochs", "patience"), concept="stopping rule"
+    )
     return {"epochs": epochs, "min_epochs": min_epochs, "patience": patience}
 
 

@@ -18,6 +18,7 @@ __all__ = [
     "run_file",
     "run_of",
     "save_result",
+    "shared_budget",
     "store_run",
 ]
 
@@ -89,6 +90,21 @@ def is_cached(path: Path, budget: Any) -> bool:
 
     rule = {name: wanted[name] for name in STOPPING_RULE}
     return ends_alike(result, epochs=wanted["epochs"], **rule)
+
+
+def shared_budget(folder: Path, names: tuple[str, ...], *, concept: str) -> tuple[Any, ...]:
+    """The values of the budget's fields ``names`` that every run cached in ``folder``
+    shares; ``concept`` names them in the error raised when the runs differ or none is
+    cached."""
+    found = {
+        tuple(budget[name] for name in names)
+        for path in sorted(folder.glob("*-s*.pt"))
+        for budget in [torch.load(path, weights_only=False)["budget"]]
+    }
+    if len(found) != 1:
+        shown = sorted(values[0] for values in found) if len(names) == 1 else sorted(found)
+        raise ValueError(f"the runs in {folder} need one {concept}, found {shown}")
+    return found.pop()
 
 
 def last_epoch_kept(result: dict[str, Any]) -> bool:

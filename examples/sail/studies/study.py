@@ -34,7 +34,7 @@ from .intervals import Change, paired_changes
 from .kept_epochs import selected_epochs
 from .per_seed import Means, eth_ucy_means, seed_markdown, world_means
 from .pooled import PERCENTS, pooled_metrics, pooled_rankings
-from .run_cache import run_file
+from .run_cache import run_file, shared_budget
 from .selection import choose, selection_markdown, val_changes
 
 __all__ = [
@@ -365,13 +365,8 @@ def synthetic_rows(
 
 def shared_cap(out: Path) -> int:
     """The cap (the budget's ``epochs``) that every run cached in ``out`` shares."""
-    caps = {
-        int(torch.load(path, weights_only=False)["budget"]["epochs"])
-        for path in sorted(out.glob("*-s*.pt"))
-    }
-    if len(caps) != 1:
-        raise ValueError(f"the runs in {out} need one cap, found {sorted(caps)}")
-    return caps.pop()
+    (cap,) = shared_budget(out, ("epochs",), concept="cap")
+    return int(cap)
 
 
 def main(argv: list[str] | None = None) -> None:
